@@ -1,0 +1,226 @@
+"""The `fleet` command. Argument parsing lives here only; each subcommand calls a typed main."""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import logging
+import os
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from fleet.config import ConfigError, ScenarioConfig, load_config
+from fleet.zenoh_conf import SessionOptions, robot_options, world_options
+
+EXIT_CONFIG = 2
+
+
+def _parse_set(items: list[str]) -> dict[str, Any]:
+    """``--set key=value`` pairs; the value is read as YAML (numbers, lists, strings)."""
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError("--set", item, "expected KEY=VALUE, e.g. robots[1].d=1.5")
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def _scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="scenario YAML, e.g. configs/paper.yaml")
+    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--duration", type=float, help="override the duration, s")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), help="override the clock")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any config key, e.g. --set robots[1].noise.l=0.01")
+    p.add_argument("--allow-infeasible", action="store_true",
+                   help="run a pair that fails Theorem 1 (with a warning)")
+
+
+def _zenoh_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mode", choices=("peer", "client"), help="Zenoh mode")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file")
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    overrides = _parse_set(args.set)
+    for key in ("seed", "duration", "clock"):
+        if getattr(args, key) is not None:
+            overrides[key] = getattr(args, key)
+    return overrides
+
+
+def _load(args: argparse.Namespace) -> tuple[ScenarioConfig, dict[str, Any]]:
+    overrides = _overrides(args)
+    config = load_config(args.config, overrides,
+                         allow_infeasible=True if args.allow_infeasible else None)
+    for leader, follower, result in config.feasibility:
+        if not result.feasible:
+            logging.getLogger("fleet").warning(
+                "pair %d->%d fails Theorem 1 (%s): running anyway (--allow-infeasible)",
+                leader, follower, result.reason)
+    return config, overrides
+
+
+def _session_options(args: argparse.Namespace, config: ScenarioConfig) -> SessionOptions:
+    z = config.zenoh
+    return SessionOptions(
+        mode=args.mode or z.mode,
+        connect=tuple(args.connect) or z.connect,
+        listen=tuple(args.listen) or z.listen,
+        config_file=args.zenoh_config or z.config_file,
+    )
+
+
+def _die_with_parent() -> None:
+    """A process started by `fleet run` ends when its parent does: no orphans (Linux)."""
+    parent = os.environ.get("FLEET_PARENT_PID")
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    pr_set_pdeathsig = 1
+    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+    if os.getppid() != int(parent):  # the parent died before prctl took effect
+        sys.exit(1)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from fleet.launcher import run_fleet
+
+    config, overrides = _load(args)
+    result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
+                       allow_infeasible=args.allow_infeasible,
+                       show_progress=not args.quiet)
+    figures: list[Path] = []
+    if result.summary is not None and not args.no_figures:
+        from fleet.report import write_figures
+        try:
+            figures = write_figures(result.out_dir)
+        except (ValueError, FileNotFoundError) as exc:
+            print(f"figures not drawn: {exc}", file=sys.stderr)
+    _print_result(result.out_dir, result.summary, figures)
+    for failure in result.failures:
+        print(f"error: {failure}", file=sys.stderr)
+    return result.exit_code
+
+
+def _print_result(out_dir: Path, summary: dict[str, Any] | None, figures: list[Path]) -> None:
+    if summary is None:
+        print(f"run folder: {out_dir} (no summary: the world did not finish)")
+        return
+    print(f"outcome: {summary['outcome']}  ticks: {summary['ticks_completed']}/"
+          f"{summary['ticks_planned']}  wall: {summary['wall_time_s']}")
+    print(f"{'pair':>8} {'final E':>12} {'max E>20s':>12} {'max ellipse':>12} {'settle s':>9}")
+    for name, pair in summary["pairs"].items():
+        settle = pair["settling_time_E_below_0.05"]
+        print(f"{name:>8} {pair['final_E']:12.3e} {pair['max_E_after_20s']:12.3e} "
+              f"{pair['max_ellipse']:12.4f} {settle if settle is not None else '-':>9}")
+    saturations = summary.get("world", {}).get("saturations", {})
+    if any(saturations.values()):
+        print(f"saturated commands (world limit): {saturations}")
+    print(f"run folder: {out_dir}")
+    if figures:
+        print(f"figures:    {figures[0].parent}/ ({', '.join(f.name for f in figures)})")
+
+
+def cmd_world(args: argparse.Namespace) -> int:
+    from fleet import world_node
+
+    _die_with_parent()
+    config, _ = _load(args)
+    options = world_options(config.zenoh.world_endpoint, _session_options(args, config))
+    summary = world_node.main(
+        config, run_id=args.run_id, out_dir=Path(args.out), options=options,
+        progress=sys.stdout if args.progress else None, startup_timeout=args.startup_timeout)
+    if summary["outcome"] == "completed":
+        return 0
+    logging.getLogger("fleet.world").error("run %s: %s", summary["outcome"], summary["error"])
+    return 130 if summary["outcome"] == "stopped" else 3
+
+
+def cmd_robot(args: argparse.Namespace) -> int:
+    from robots import node
+
+    _die_with_parent()
+    config, _ = _load(args)
+    options = robot_options(config.zenoh.world_endpoint, _session_options(args, config))
+    node.main(config, args.id, run_id=args.run_id, options=options,
+              startup_timeout=args.startup_timeout)
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from fleet.report import write_figures
+
+    run_dir = Path(args.run)
+    figures = write_figures(run_dir)
+    summary_path = run_dir / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
+    _print_result(run_dir, summary, figures)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fleet", description="Column formation control as a multi-process fleet over Zenoh")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="run a scenario: the world and every robot as processes")
+    _scenario_args(p)
+    p.add_argument("--out", type=Path, help="run folder (default runs/<name>-<time>)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-figures", action="store_true", help="skip drawing the figures")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("world", help="run the world process by hand")
+    _scenario_args(p)
+    _zenoh_args(p)
+    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
+    p.add_argument("--out", default="runs/world", help="run folder")
+    p.add_argument("--progress", action="store_true", help="JSON progress lines on stdout")
+    p.add_argument("--startup-timeout", type=float, default=60.0,
+                   help="s to wait for every robot to be alive")
+    p.set_defaults(func=cmd_world)
+
+    p = sub.add_parser("robot", help="run one robot process by hand")
+    _scenario_args(p)
+    _zenoh_args(p)
+    p.add_argument("--id", type=int, required=True, help="robot id, 1 = the head")
+    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
+    p.add_argument("--startup-timeout", type=float, default=60.0,
+                   help="s to wait for the world (and the follower) to subscribe")
+    p.set_defaults(func=cmd_robot)
+
+    p = sub.add_parser("report", help="redraw the figures of a finished run")
+    p.add_argument("run", help="run folder")
+    p.set_defaults(func=cmd_report)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"config error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    except TimeoutError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 4
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,448 @@
+"""Scenario configuration: YAML in, validated frozen dataclasses out.
+
+Every error names the file, the key and the rule (`ConfigError`). Numbers may be written as
+small expressions (``pi/2``, ``sqrt(32)``), since the paper states its constants that way.
+"""
+
+from __future__ import annotations
+
+import ast
+import copy
+import math
+import operator
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from robots.control import CONTROLLERS, Feasibility, theorem1_feasibility, wheel_constraint
+from robots.trajectory import TRAJECTORY_KINDS, create_trajectory
+
+CLOCKS = ("lockstep", "realtime")
+ZENOH_MODES = ("peer", "client")
+
+
+class ConfigError(ValueError):
+    """A config value that breaks a rule: names the file, the key and the rule."""
+
+    def __init__(self, source: str, key: str, rule: str) -> None:
+        super().__init__(f"{source}: {key}: {rule}")
+        self.source = source
+        self.key = key
+        self.rule = rule
+
+
+# --- numbers written as expressions ------------------------------------------------------
+
+_NAMES = {"pi": math.pi, "e": math.e}
+_FUNCS = {"sqrt": math.sqrt, "sin": math.sin, "cos": math.cos, "radians": math.radians}
+_BINOPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
+           ast.Div: operator.truediv, ast.Pow: operator.pow}
+
+
+def _eval_node(node: ast.AST) -> float:
+    if isinstance(node, ast.Constant) and type(node.value) in (int, float):
+        return float(node.value)
+    if isinstance(node, ast.Name) and node.id in _NAMES:
+        return _NAMES[node.id]
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+        value = _eval_node(node.operand)
+        return -value if isinstance(node.op, ast.USub) else value
+    if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
+        return _BINOPS[type(node.op)](_eval_node(node.left), _eval_node(node.right))
+    if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+            and node.func.id in _FUNCS and len(node.args) == 1 and not node.keywords):
+        return _FUNCS[node.func.id](_eval_node(node.args[0]))
+    raise ValueError("only numbers, + - * / **, pi, e, sqrt, sin, cos, radians are allowed")
+
+
+def parse_number(value: Any) -> float:
+    """A YAML number, or a string expression such as 'pi/2' or 'sqrt(2)'."""
+    if isinstance(value, bool):
+        raise ValueError(f"expected a number, got {value!r}")
+    if isinstance(value, (int, float)):
+        return float(value)
+    if isinstance(value, str):
+        try:
+            return float(_eval_node(ast.parse(value, mode="eval").body))
+        except (SyntaxError, ValueError, ZeroDivisionError, OverflowError) as exc:
+            raise ValueError(f"cannot read {value!r} as a number ({exc})") from exc
+    raise ValueError(f"expected a number, got {value!r}")
+
+
+# --- the dataclasses ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class NoiseSpec:
+    """Standard deviations of the Gaussian sensor noise: l in m, psi and beta in rad."""
+
+    l: float = 0.0
+    psi: float = 0.0
+    beta: float = 0.0
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    kind: str = "paper"
+    k1: float = 1.0
+    k2: float = 1.0
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    id: int
+    pose: tuple[float, float, float]
+    a: float
+    b: float
+    d: float | None  # desired separation from the leader; None for the head
+    noise: NoiseSpec
+    controller: ControllerSpec
+    trajectory: dict[str, Any] | None  # head only
+
+
+@dataclass(frozen=True)
+class ZenohSpec:
+    mode: str = "peer"
+    world_endpoint: str | None = None  # where the world listens; peers connect there
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: str | None = None
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    source: str
+    name: str
+    seed: int
+    clock: str
+    dt: float
+    duration: float
+    tick_timeout: float
+    robots: tuple[RobotSpec, ...]
+    zenoh: ZenohSpec
+    allow_infeasible: bool
+    feasibility: tuple[tuple[int, int, Feasibility], ...]
+    raw: dict[str, Any] = field(repr=False)
+
+    @property
+    def n_ticks(self) -> int:
+        """Ticks k = 0 .. n_ticks - 1 cover t in [0, duration)."""
+        return int(round(self.duration / self.dt))
+
+    def robot(self, robot_id: int) -> RobotSpec:
+        return self.robots[robot_id - 1]
+
+    def to_mapping(self) -> dict[str, Any]:
+        """The resolved config, every default filled in and every expression evaluated."""
+        return {
+            "name": self.name,
+            "seed": self.seed,
+            "clock": self.clock,
+            "dt": self.dt,
+            "duration": self.duration,
+            "tick_timeout": self.tick_timeout,
+            "allow_infeasible": self.allow_infeasible,
+            "zenoh": {
+                "mode": self.zenoh.mode, "world_endpoint": self.zenoh.world_endpoint,
+                "connect": list(self.zenoh.connect), "listen": list(self.zenoh.listen),
+                "config_file": self.zenoh.config_file,
+            },
+            "robots": [_robot_mapping(r) for r in self.robots],
+        }
+
+
+def _robot_mapping(robot: RobotSpec) -> dict[str, Any]:
+    out: dict[str, Any] = {"id": robot.id, "pose": list(robot.pose), "a": robot.a, "b": robot.b}
+    if robot.d is not None:
+        out["d"] = robot.d
+        out["noise"] = {"l": robot.noise.l, "psi": robot.noise.psi, "beta": robot.noise.beta}
+        out["controller"] = {"kind": robot.controller.kind, "k1": robot.controller.k1,
+                             "k2": robot.controller.k2}
+    if robot.trajectory is not None:
+        out["trajectory"] = robot.trajectory
+    return out
+
+
+# --- reading -----------------------------------------------------------------------------
+
+
+class _Reader:
+    """Reads typed values out of nested mappings, naming the key on every error."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, key: str, rule: str) -> ConfigError:
+        return ConfigError(self.source, key, rule)
+
+    def mapping(self, value: Any, key: str) -> Mapping[str, Any]:
+        if value is None:
+            return {}
+        if not isinstance(value, Mapping):
+            raise self.fail(key, f"must be a mapping, got {value!r}")
+        return value
+
+    def known(self, value: Mapping[str, Any], key: str, allowed: set[str]) -> None:
+        unknown = sorted(set(value) - allowed)
+        if unknown:
+            raise self.fail(f"{key}.{unknown[0]}" if key else unknown[0],
+                            f"unknown key; expected one of {', '.join(sorted(allowed))}")
+
+    def number(self, value: Any, key: str, *, positive: bool = False,
+               non_negative: bool = False) -> float:
+        try:
+            number = parse_number(value)
+        except ValueError as exc:
+            raise self.fail(key, str(exc)) from exc
+        if not math.isfinite(number):
+            raise self.fail(key, f"must be finite, got {value!r}")
+        if positive and number <= 0:
+            raise self.fail(key, f"must be > 0, got {value!r}")
+        if non_negative and number < 0:
+            raise self.fail(key, f"must be >= 0, got {value!r}")
+        return number
+
+    def choice(self, value: Any, key: str, options: tuple[str, ...]) -> str:
+        if value not in options:
+            raise self.fail(key, f"must be one of {', '.join(options)}, got {value!r}")
+        return value
+
+    def endpoints(self, value: Any, key: str) -> tuple[str, ...]:
+        if value is None:
+            return ()
+        if isinstance(value, str):
+            value = [value]
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise self.fail(key, f"must be a list of Zenoh endpoints, got {value!r}")
+        return tuple(value)
+
+
+ROBOT_KEYS = {"id", "pose", "a", "b", "wheels", "d", "noise", "controller", "trajectory"}
+TOP_KEYS = {"name", "seed", "clock", "dt", "duration", "tick_timeout", "controller", "robots",
+            "zenoh", "allow_infeasible", "noise"}
+
+
+def _read_controller(rd: _Reader, value: Any, key: str, default: ControllerSpec) -> ControllerSpec:
+    if value is None:
+        return default
+    if isinstance(value, str):
+        value = {"kind": value}
+    spec = rd.mapping(value, key)
+    rd.known(spec, key, {"kind", "k1", "k2"})
+    kind = rd.choice(spec.get("kind", default.kind), f"{key}.kind", CONTROLLERS)
+    return ControllerSpec(
+        kind,
+        rd.number(spec.get("k1", default.k1), f"{key}.k1", positive=True),
+        rd.number(spec.get("k2", default.k2), f"{key}.k2", positive=True),
+    )
+
+
+def _read_noise(rd: _Reader, value: Any, key: str, default: NoiseSpec) -> NoiseSpec:
+    spec = rd.mapping(value, key)
+    rd.known(spec, key, {"l", "psi", "beta"})
+    return NoiseSpec(*(rd.number(spec.get(q, getattr(default, q)), f"{key}.{q}",
+                                 non_negative=True) for q in ("l", "psi", "beta")))
+
+
+def _read_constraint(rd: _Reader, spec: Mapping[str, Any], key: str) -> tuple[float, float]:
+    if "a" in spec or "b" in spec:
+        if not ("a" in spec and "b" in spec):
+            raise rd.fail(f"{key}.{'b' if 'a' in spec else 'a'}",
+                          "missing: give both a and b, or wheels {V, L}")
+        return (rd.number(spec["a"], f"{key}.a", positive=True),
+                rd.number(spec["b"], f"{key}.b", positive=True))
+    if "wheels" in spec:
+        wheels = rd.mapping(spec["wheels"], f"{key}.wheels")
+        rd.known(wheels, f"{key}.wheels", {"V", "L", "r"})
+        for needed in ("V", "L"):
+            if needed not in wheels:
+                raise rd.fail(f"{key}.wheels.{needed}", "missing")
+        return wheel_constraint(rd.number(wheels["V"], f"{key}.wheels.V", positive=True),
+                                rd.number(wheels["L"], f"{key}.wheels.L", positive=True))
+    raise rd.fail(f"{key}.a", "missing: every robot needs its constraint (a, b) or wheels {V, L}")
+
+
+def _read_trajectory(rd: _Reader, value: Any, key: str) -> dict[str, Any]:
+    spec = dict(rd.mapping(value if value is not None else {"kind": "paper"}, key))
+    kind = rd.choice(spec.get("kind", "paper"), f"{key}.kind", TRAJECTORY_KINDS)
+    allowed = {"paper": {"kind"}, "constant": {"kind", "v", "w"},
+               "sinusoid": {"kind", "v0", "a_v", "f_v", "phi_v", "w0", "a_w", "f_w", "phi_w"},
+               "segments": {"kind", "segments"}}[kind]
+    rd.known(spec, key, allowed)
+    out: dict[str, Any] = {"kind": kind}
+    for name in sorted(allowed - {"kind", "segments"}):
+        if name in spec:
+            out[name] = rd.number(spec[name], f"{key}.{name}")
+    if kind == "segments":
+        segments = spec.get("segments")
+        if not isinstance(segments, list) or not segments:
+            raise rd.fail(f"{key}.segments", "must be a non-empty list of {t, v, w}")
+        out["segments"] = []
+        for n, seg in enumerate(segments):
+            seg = rd.mapping(seg, f"{key}.segments[{n}]")
+            rd.known(seg, f"{key}.segments[{n}]", {"t", "v", "w"})
+            out["segments"].append({q: rd.number(seg.get(q, 0.0), f"{key}.segments[{n}].{q}")
+                                    for q in ("t", "v", "w")})
+    try:
+        create_trajectory(out)
+    except ValueError as exc:
+        raise rd.fail(key, str(exc)) from exc
+    return out
+
+
+def _read_robot(rd: _Reader, value: Any, n: int, defaults: tuple[ControllerSpec, NoiseSpec]
+                ) -> RobotSpec:
+    key = f"robots[{n}]"
+    spec = rd.mapping(value, key)
+    rd.known(spec, key, ROBOT_KEYS)
+    if "id" not in spec:
+        raise rd.fail(f"{key}.id", "missing")
+    robot_id = spec["id"]
+    if type(robot_id) is not int or robot_id != n + 1:
+        raise rd.fail(f"{key}.id", f"robots are numbered 1..N from the head in order: expected "
+                                   f"{n + 1}, got {robot_id!r} (is robot {n + 1} missing?)")
+    pose = spec.get("pose")
+    if not isinstance(pose, list) or len(pose) != 3:
+        raise rd.fail(f"{key}.pose", f"must be [x, y, theta] (m, m, rad), got {pose!r}")
+    a, b = _read_constraint(rd, spec, key)
+    is_head = n == 0
+    if is_head:
+        for follower_only in ("d", "noise", "controller"):
+            if follower_only in spec:
+                raise rd.fail(f"{key}.{follower_only}", "the head (robot 1) follows no one")
+        d = None
+    else:
+        if "d" not in spec:
+            raise rd.fail(f"{key}.d", "missing: the desired separation from robot "
+                                      f"{robot_id - 1}, in m")
+        d = rd.number(spec["d"], f"{key}.d", positive=True)
+        if "trajectory" in spec:
+            raise rd.fail(f"{key}.trajectory", "only the head (robot 1) drives a trajectory")
+    return RobotSpec(
+        id=robot_id,
+        pose=tuple(rd.number(p, f"{key}.pose[{i}]") for i, p in enumerate(pose)),  # type: ignore[arg-type]
+        a=a, b=b, d=d,
+        noise=_read_noise(rd, spec.get("noise"), f"{key}.noise", defaults[1]),
+        controller=_read_controller(rd, spec.get("controller"), f"{key}.controller", defaults[0]),
+        trajectory=_read_trajectory(rd, spec.get("trajectory"), f"{key}.trajectory")
+        if is_head else None,
+    )
+
+
+def _read_zenoh(rd: _Reader, value: Any) -> ZenohSpec:
+    spec = rd.mapping(value, "zenoh")
+    rd.known(spec, "zenoh", {"mode", "world_endpoint", "connect", "listen", "config_file"})
+    endpoint = spec.get("world_endpoint")
+    if endpoint is not None and not (isinstance(endpoint, str)
+                                     and re.match(r"^[a-z]+/.+:\d+$", endpoint)):
+        raise rd.fail("zenoh.world_endpoint", f"must look like tcp/127.0.0.1:7447, got {endpoint!r}")
+    config_file = spec.get("config_file")
+    if config_file is not None and not isinstance(config_file, str):
+        raise rd.fail("zenoh.config_file", f"must be a path, got {config_file!r}")
+    return ZenohSpec(
+        mode=rd.choice(spec.get("mode", "peer"), "zenoh.mode", ZENOH_MODES),
+        world_endpoint=endpoint,
+        connect=rd.endpoints(spec.get("connect"), "zenoh.connect"),
+        listen=rd.endpoints(spec.get("listen"), "zenoh.listen"),
+        config_file=config_file,
+    )
+
+
+def parse_config(raw: Any, source: str = "<config>", *,
+                 allow_infeasible: bool | None = None) -> ScenarioConfig:
+    """Validate a scenario mapping; `source` names it in every error."""
+    rd = _Reader(source)
+    top = rd.mapping(raw, "<top level>")
+    rd.known(top, "", TOP_KEYS)
+    robots_raw = top.get("robots")
+    if not isinstance(robots_raw, list) or len(robots_raw) < 2:
+        raise rd.fail("robots", "must list at least two robots (a head and a follower)")
+    seed = top.get("seed", 0)
+    if type(seed) is not int or seed < 0:
+        raise rd.fail("seed", f"must be an integer >= 0, got {seed!r}")
+    dt = rd.number(top.get("dt", 0.01), "dt", positive=True)
+    duration = rd.number(top.get("duration", 30.0), "duration", positive=True)
+    if duration < dt:
+        raise rd.fail("duration", f"must be at least one tick (dt={dt}), got {duration}")
+    defaults = (_read_controller(rd, top.get("controller"), "controller", ControllerSpec()),
+                _read_noise(rd, top.get("noise"), "noise", NoiseSpec()))
+    robots = tuple(_read_robot(rd, r, n, defaults) for n, r in enumerate(robots_raw))
+    allow = top.get("allow_infeasible", False) if allow_infeasible is None else allow_infeasible
+    if not isinstance(allow, bool):
+        raise rd.fail("allow_infeasible", f"must be true or false, got {allow!r}")
+    feasibility = tuple(
+        (leader.id, follower.id,
+         theorem1_feasibility(leader.a, follower.a, follower.b, follower.d))  # type: ignore[arg-type]
+        for leader, follower in zip(robots, robots[1:])
+    )
+    if not allow:
+        for n, (leader_id, follower_id, result) in enumerate(feasibility):
+            if not result.feasible:
+                raise rd.fail(
+                    f"robots[{n + 1}]",
+                    f"pair {leader_id}->{follower_id} fails Theorem 1 "
+                    f"(a_i < min{{a_j, d_j b_j}}): {result.reason}, margin {result.margin:.6g}; "
+                    "pass --allow-infeasible to run it anyway")
+    name = top.get("name", Path(source).stem)
+    if not isinstance(name, str):
+        raise rd.fail("name", f"must be a string, got {name!r}")
+    return ScenarioConfig(
+        source=source, name=name, seed=seed,
+        clock=rd.choice(top.get("clock", "lockstep"), "clock", CLOCKS),
+        dt=dt, duration=duration,
+        tick_timeout=rd.number(top.get("tick_timeout", 5.0), "tick_timeout", positive=True),
+        robots=robots, zenoh=_read_zenoh(rd, top.get("zenoh")),
+        allow_infeasible=allow, feasibility=feasibility, raw=copy.deepcopy(dict(top)),
+    )
+
+
+def load_config(path: str | Path, overrides: Mapping[str, Any] | None = None, *,
+                allow_infeasible: bool | None = None) -> ScenarioConfig:
+    """Read a YAML scenario, apply dotted-key overrides (``robots[1].d``), validate."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(str(path), "<file>", f"cannot read: {exc.strerror}") from exc
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(str(path), "<file>", f"not valid YAML: {exc}") from exc
+    raw = copy.deepcopy(raw) if isinstance(raw, dict) else raw
+    for key, value in (overrides or {}).items():
+        if not isinstance(raw, dict):
+            break
+        set_dotted(raw, key, value, source=str(path))
+    return parse_config(raw, str(path), allow_infeasible=allow_infeasible)
+
+
+_PART = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
+
+
+def set_dotted(mapping: dict[str, Any], dotted: str, value: Any, source: str = "<override>"
+               ) -> None:
+    """Set ``a.b[2].c`` in nested dicts and lists, creating mappings where absent."""
+    steps: list[str | int] = []
+    for part in dotted.split("."):
+        match = _PART.fullmatch(part)
+        if not match:
+            raise ConfigError(source, dotted, "override keys look like robots[1].noise.l")
+        steps.append(match.group(1))
+        steps.extend(int(i) for i in re.findall(r"\[(\d+)\]", match.group(2)))
+    node: Any = mapping
+    for here, nxt in zip(steps, steps[1:]):
+        try:
+            if isinstance(here, int):
+                node = node[here]
+            else:
+                node = node.setdefault(here, [] if isinstance(nxt, int) else {})
+        except (IndexError, TypeError, AttributeError) as exc:
+            raise ConfigError(source, dotted, f"no such key in the config ({here!r})") from exc
+    try:
+        node[steps[-1]] = value
+    except (IndexError, TypeError) as exc:
+        raise ConfigError(source, dotted, "no such key in the config") from exc

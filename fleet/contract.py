@@ -1,0 +1,230 @@
+"""The topic contract between a world and the robots: key expressions and message schemas.
+
+A world is anything that honours this module (docs/contract.md says it in prose). Every key
+lives under a per-run prefix ``fleet/<run_id>``. Messages are msgpack maps carrying a
+``schema`` version; every received message is validated here and a bad one raises
+`MessageError`, which the receiver counts and drops.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+
+SCHEMA_VERSION = 1
+ROOT = "fleet"
+
+
+class MessageError(ValueError):
+    """A message that breaks the contract: names the topic and the field."""
+
+    def __init__(self, topic: str, field: str, rule: str) -> None:
+        super().__init__(f"{topic}: field {field!r}: {rule}")
+        self.topic = topic
+        self.field = field
+        self.rule = rule
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions of one run."""
+
+    run_id: str
+
+    def __post_init__(self) -> None:
+        if not self.run_id or any(c in self.run_id for c in "/*$?#"):
+            raise ValueError(f"run id must be a non-empty key chunk, got {self.run_id!r}")
+
+    @property
+    def prefix(self) -> str:
+        return f"{ROOT}/{self.run_id}"
+
+    def sensor(self, robot: int) -> str:
+        """World -> robot: the reading of the robot's leader (head: the clock only)."""
+        return f"{self.prefix}/world/sensor/{robot}"
+
+    def control(self) -> str:
+        """World -> all: run control (end of run)."""
+        return f"{self.prefix}/world/control"
+
+    def command(self, robot: int) -> str:
+        """Robot -> world: the (v, w) command the robot sends to its wheels."""
+        return f"{self.prefix}/robot/{robot}/cmd"
+
+    def all_commands(self) -> str:
+        return f"{self.prefix}/robot/*/cmd"
+
+    def lead(self, robot: int) -> str:
+        """Robot -> its follower: the command the robot applies, its follower's v_i."""
+        return f"{self.prefix}/robot/{robot}/lead"
+
+    def stats(self, robot: int) -> str:
+        """Robot -> world: the robot's link counters, at the end of a run."""
+        return f"{self.prefix}/robot/{robot}/stats"
+
+    def all_stats(self) -> str:
+        return f"{self.prefix}/robot/*/stats"
+
+    def alive_robot(self, robot: int) -> str:
+        return f"{self.prefix}/alive/robot/{robot}"
+
+    def alive_robots(self) -> str:
+        return f"{self.prefix}/alive/robot/*"
+
+    def alive_world(self) -> str:
+        return f"{self.prefix}/alive/world"
+
+    def robot_of(self, key: str) -> int:
+        """The robot id in a key under ``<prefix>/robot/<id>/...`` or ``alive/robot/<id>``."""
+        parts = key.split("/")
+        try:
+            return int(parts[parts.index("robot") + 1])
+        except (ValueError, IndexError) as exc:
+            raise MessageError(key, "key", "expected .../robot/<integer id>/...") from exc
+
+
+# --- message schemas --------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Reading:
+    """Range l_ij (m), bearing psi_ij (rad, from the follower's heading) and relative
+    heading beta_ij = theta_i - theta_j (rad) of a follower's leader."""
+
+    l: float
+    psi: float
+    beta: float
+
+
+@dataclass(frozen=True)
+class SensorMsg:
+    tick: int
+    t: float  # simulated time of the reading, s
+    reading: Reading | None  # None for the head, and for a follower whose sensor saw nothing
+
+
+@dataclass(frozen=True)
+class CommandMsg:
+    tick: int  # the sensor tick this command answers
+    t: float
+    v: float  # m/s
+    w: float  # rad/s
+
+
+@dataclass(frozen=True)
+class ControlMsg:
+    kind: str  # "end": the run is over, send stats
+    tick: int
+
+
+def _pack(body: dict[str, Any]) -> bytes:
+    return msgpack.packb({"schema": SCHEMA_VERSION, **body}, use_bin_type=True)
+
+
+def encode_sensor(msg: SensorMsg) -> bytes:
+    reading = None if msg.reading is None else [msg.reading.l, msg.reading.psi, msg.reading.beta]
+    return _pack({"tick": msg.tick, "t": msg.t, "reading": reading})
+
+
+def encode_command(msg: CommandMsg) -> bytes:
+    return _pack({"tick": msg.tick, "t": msg.t, "v": msg.v, "w": msg.w})
+
+
+def encode_control(msg: ControlMsg) -> bytes:
+    return _pack({"kind": msg.kind, "tick": msg.tick})
+
+
+def encode_stats(robot: int, counters: dict[str, dict[str, int]], last_error: str) -> bytes:
+    return _pack({"robot": robot, "links": counters, "last_error": last_error})
+
+
+def _unpack(topic: str, payload: bytes) -> dict[str, Any]:
+    try:
+        body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise MessageError(topic, "<payload>", f"not msgpack ({type(exc).__name__})") from exc
+    if not isinstance(body, dict):
+        raise MessageError(topic, "<payload>", f"expected a map, got {type(body).__name__}")
+    if body.get("schema") != SCHEMA_VERSION:
+        raise MessageError(topic, "schema", f"expected {SCHEMA_VERSION}, got {body.get('schema')!r}")
+    return body
+
+
+def _int(topic: str, body: dict[str, Any], field: str) -> int:
+    value = body.get(field)
+    if type(value) is not int or value < 0:
+        raise MessageError(topic, field, f"expected an integer >= 0, got {value!r}")
+    return value
+
+
+def _finite(topic: str, value: Any, field: str) -> float:
+    if type(value) not in (float, int) or not math.isfinite(value):
+        raise MessageError(topic, field, f"expected a finite number, got {value!r}")
+    return float(value)
+
+
+def decode_sensor(topic: str, payload: bytes) -> SensorMsg:
+    body = _unpack(topic, payload)
+    raw = body.get("reading", "missing")
+    if raw is None:
+        reading = None
+    elif isinstance(raw, list) and len(raw) == 3:
+        l_ij, psi, beta = (_finite(topic, x, f"reading[{n}]") for n, x in enumerate(raw))
+        if l_ij < 0:
+            raise MessageError(topic, "reading[0]", f"range must be >= 0, got {l_ij!r}")
+        reading = Reading(l_ij, psi, beta)
+    else:
+        raise MessageError(topic, "reading", f"expected nil or [l, psi, beta], got {raw!r}")
+    return SensorMsg(_int(topic, body, "tick"), _finite(topic, body.get("t"), "t"), reading)
+
+
+def decode_command(topic: str, payload: bytes) -> CommandMsg:
+    body = _unpack(topic, payload)
+    return CommandMsg(
+        _int(topic, body, "tick"),
+        _finite(topic, body.get("t"), "t"),
+        _finite(topic, body.get("v"), "v"),
+        _finite(topic, body.get("w"), "w"),
+    )
+
+
+def decode_control(topic: str, payload: bytes) -> ControlMsg:
+    body = _unpack(topic, payload)
+    kind = body.get("kind")
+    if kind not in ("end",):
+        raise MessageError(topic, "kind", f"expected 'end', got {kind!r}")
+    return ControlMsg(kind, _int(topic, body, "tick"))
+
+
+def decode_stats(topic: str, payload: bytes) -> tuple[int, dict[str, dict[str, int]], str]:
+    body = _unpack(topic, payload)
+    robot = _int(topic, body, "robot")
+    links = body.get("links")
+    if not isinstance(links, dict) or not all(
+        isinstance(name, str) and isinstance(c, dict)
+        and all(isinstance(k, str) and type(n) is int for k, n in c.items())
+        for name, c in links.items()
+    ):
+        raise MessageError(topic, "links", "expected {link: {counter: int}}")
+    last_error = body.get("last_error", "")
+    if not isinstance(last_error, str):
+        raise MessageError(topic, "last_error", f"expected a string, got {last_error!r}")
+    return robot, links, last_error
+
+
+# --- link names, as counted and as fault patterns match them -----------------------------
+
+
+def sensor_link(robot: int) -> str:
+    return f"sensor/{robot}"
+
+
+def command_link(robot: int) -> str:
+    return f"cmd/{robot}"
+
+
+def lead_link(leader: int, follower: int) -> str:
+    return f"lead/{leader}->{follower}"

@@ -1,0 +1,195 @@
+"""`fleet run`: start the world and every robot as separate OS processes, show progress, stop
+them all at the end or on Ctrl+C, and leave no orphan behind."""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from fleet.config import ScenarioConfig
+from fleet.zenoh_conf import free_loopback_port
+
+STOP_GRACE_S = 3.0  # SIGTERM, then this long, then SIGKILL
+ROBOT_EXIT_GRACE_S = 5.0  # after the world ends, robots leave on their own within this
+
+
+@dataclass
+class Child:
+    name: str
+    process: subprocess.Popen
+    log_path: Path
+    log_file: IO[bytes] = field(repr=False)
+
+
+@dataclass
+class RunResult:
+    exit_code: int
+    out_dir: Path
+    summary: dict[str, Any] | None
+    failures: list[str]
+
+
+def new_run_id(name: str) -> str:
+    safe = "".join(c if c.isalnum() or c in "-_" else "-" for c in name)[:40] or "run"
+    return f"{safe}-{secrets.token_hex(4)}"
+
+
+def default_out_dir(name: str) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{name}-{stamp}-{secrets.token_hex(2)}"
+
+
+def _child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["FLEET_PARENT_PID"] = str(os.getpid())
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def _common_args(config_path: str, overrides: Mapping[str, Any], allow_infeasible: bool,
+                 run_id: str) -> list[str]:
+    args = [config_path, "--run-id", run_id]
+    for key, value in overrides.items():
+        args += ["--set", f"{key}={json.dumps(value)}"]
+    if allow_infeasible:
+        args.append("--allow-infeasible")
+    return args
+
+
+class Fleet:
+    """The child processes of one run."""
+
+    def __init__(self, out_dir: Path) -> None:
+        self.out_dir = out_dir
+        self.children: list[Child] = []
+        (out_dir / "logs").mkdir(parents=True, exist_ok=True)
+
+    def start(self, name: str, args: Sequence[str], stdout: int | None = None) -> Child:
+        log_path = self.out_dir / "logs" / f"{name}.log"
+        log_file = open(log_path, "wb")
+        process = subprocess.Popen(
+            [sys.executable, "-m", "fleet", *args], stdin=subprocess.DEVNULL,
+            stdout=stdout if stdout is not None else log_file, stderr=log_file,
+            env=_child_env())
+        child = Child(name, process, log_path, log_file)
+        self.children.append(child)
+        return child
+
+    def running(self) -> list[Child]:
+        return [c for c in self.children if c.process.poll() is None]
+
+    def stop(self, grace: float = STOP_GRACE_S) -> None:
+        """SIGTERM every child still running, SIGKILL what is left after `grace`."""
+        for child in self.running():
+            child.process.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        for child in self.children:
+            try:
+                child.process.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                child.process.kill()
+                child.process.wait()
+        for child in self.children:
+            child.log_file.close()
+
+    def failures(self) -> list[str]:
+        out = []
+        for child in self.children:
+            code = child.process.returncode
+            if code not in (0, None):
+                out.append(f"{child.name} exited with {code} (log: {child.log_path})")
+        return out
+
+
+def _pump_lines(stream: IO[bytes], into: queue.SimpleQueue) -> None:
+    for line in stream:
+        into.put(line)
+    into.put(None)
+
+
+def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
+              overrides: Mapping[str, Any], allow_infeasible: bool, show_progress: bool = True,
+              extra_world_args: Sequence[str] = (), extra_robot_args: Sequence[str] = ()
+              ) -> RunResult:
+    """Run one scenario as a fleet of processes; returns when every process is gone."""
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir) if out_dir else default_out_dir(config.name)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    run_id = new_run_id(config.name)
+    endpoint = config.zenoh.world_endpoint or f"tcp/127.0.0.1:{free_loopback_port()}"
+    common = _common_args(config_path, overrides, allow_infeasible, run_id)
+    fleet = Fleet(out_dir)
+    interrupted = False
+    world_exit: int | None = None
+
+    def on_term(signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    bar = tqdm(total=config.n_ticks, unit="tick", desc=config.name, disable=not show_progress,
+               file=sys.stderr, dynamic_ncols=True)
+    try:
+        world = fleet.start("world", ["world", *common, "--out", str(out_dir), "--listen",
+                                      endpoint, "--progress", *extra_world_args],
+                            stdout=subprocess.PIPE)
+        for robot in config.robots:
+            fleet.start(f"robot-{robot.id}", ["robot", *common, "--id", str(robot.id),
+                                              "--connect", endpoint, *extra_robot_args])
+        lines: queue.SimpleQueue = queue.SimpleQueue()
+        threading.Thread(target=_pump_lines, args=(world.process.stdout, lines),
+                         daemon=True).start()
+        while True:
+            try:
+                line = lines.get(timeout=0.5)
+            except queue.Empty:
+                line = b""
+            if line is None:
+                break
+            if line:
+                try:
+                    bar.n = int(json.loads(line)["tick"])
+                    bar.refresh()
+                except (ValueError, KeyError, TypeError):
+                    pass
+            dead_robots = [c for c in fleet.children[1:] if c.process.poll() not in (None, 0)]
+            if dead_robots:
+                break  # a robot crashed: the world will notice too, but stop now
+        world_exit = world.process.wait(timeout=ROBOT_EXIT_GRACE_S + STOP_GRACE_S)
+        deadline = time.monotonic() + ROBOT_EXIT_GRACE_S
+        for child in fleet.children[1:]:
+            try:
+                child.process.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+    except KeyboardInterrupt:
+        interrupted = True
+    except subprocess.TimeoutExpired:
+        pass
+    finally:
+        bar.close()
+        fleet.stop()
+        signal.signal(signal.SIGTERM, previous)
+    summary_path = out_dir / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
+    failures = fleet.failures()
+    if summary is not None and summary.get("outcome") not in ("completed", "stopped"):
+        failures.append(f"world: {summary.get('error')}")
+    if interrupted:
+        code = 130
+    elif failures or world_exit != 0:
+        code = 1
+    else:
+        code = 0
+    return RunResult(code, out_dir, summary, failures)

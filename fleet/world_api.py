@@ -1,0 +1,43 @@
+"""The one interface a world implements, so that a hardware gateway can replace `sim_world`.
+
+Like python-can's `BusABC`, a backend overrides two methods, `sense` and `actuate`; the
+protocol shell (`fleet.world_node`: Zenoh, the clocks, liveliness, validation, recording) is
+written once and drives any backend.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+
+import numpy as np
+
+from fleet.contract import Reading
+
+
+class WorldBackend(ABC):
+    """A world: it produces each follower's reading and takes each robot's command."""
+
+    #: Robot ids 1..N in column order.
+    robot_ids: tuple[int, ...]
+
+    @abstractmethod
+    def sense(self, tick: int, t: float) -> Mapping[int, Reading | None]:
+        """The reading of each robot's leader at time t (None for the head, or no reading)."""
+
+    @abstractmethod
+    def actuate(self, commands: Mapping[int, tuple[float, float]], dt: float
+                ) -> Mapping[int, tuple[float, float]]:
+        """Apply each robot's (v, w) for one step of dt seconds; return what was applied
+        (after the robot's physical limits)."""
+
+    def truth(self) -> np.ndarray | None:
+        """Ground-truth poses (N, 3) if the world knows them (a simulator does)."""
+        return None
+
+    def saturations(self) -> Mapping[int, int]:
+        """How many commands of each robot the physical limit cut, so far."""
+        return {}
+
+    def close(self) -> None:
+        """Release hardware; called once on the way out."""

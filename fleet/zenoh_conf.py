@@ -1,0 +1,61 @@
+"""Zenoh session configuration for the fleet's processes.
+
+Default: peer mode on loopback, explicit endpoints, multicast scouting off, so that parallel
+runs on one machine never discover each other. The world listens on one endpoint; every
+robot connects there and listens on an ephemeral loopback port, so that gossip can mesh the
+robots directly (a leader's velocity goes straight to its follower).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+from dataclasses import dataclass
+
+import zenoh
+
+DEFAULT_WORLD_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+@dataclass(frozen=True)
+class SessionOptions:
+    """How one process joins the Zenoh network (from the CLI, else the scenario config)."""
+
+    mode: str = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: str | None = None
+
+
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that is free right now, for one run's world endpoint."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def make_config(options: SessionOptions) -> zenoh.Config:
+    """A zenoh.Config: from the given file if any, then the options on top of it."""
+    conf = zenoh.Config.from_file(options.config_file) if options.config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(options.mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if options.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
+    if options.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
+    elif options.mode == "peer":
+        conf.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"]))
+    return conf
+
+
+def world_options(world_endpoint: str | None, base: SessionOptions) -> SessionOptions:
+    """The world listens on the run's endpoint (plus anything the user asked for)."""
+    endpoint = world_endpoint or DEFAULT_WORLD_ENDPOINT
+    listen = base.listen or ((endpoint,) if base.mode == "peer" else ())
+    return SessionOptions(base.mode, base.connect, listen, base.config_file)
+
+
+def robot_options(world_endpoint: str | None, base: SessionOptions) -> SessionOptions:
+    """A robot connects to the world's endpoint unless told where to connect."""
+    connect = base.connect or (world_endpoint or DEFAULT_WORLD_ENDPOINT,)
+    return SessionOptions(base.mode, connect, base.listen, base.config_file)

@@ -1,0 +1,388 @@
+"""Pure model of ODrive axes driven over CAN Simple: no clock, no bus, no I/O.
+
+Why: the emulator must make the robots' wheel drives behave like the real ones at the frame
+level -- refusing malformed frames, saturating at the velocity limit, stopping on a silent
+bus (watchdog), latching an Estop and reporting all of it in heartbeats -- so that the
+formation controller is exercised against the same failure modes it meets on hardware.
+
+Time is always passed in (seconds). ``handle`` consumes frames between steps; ``advance``
+moves the axis over one step ``[now, now + dt]`` and returns the wheel velocity applied during
+that step (rev/s), constant over the step: the step average of the first-order lag, then
+quantised. Position (rev) is integrated with exactly that value, so the encoder agrees with
+whatever motion the caller integrates from the returned speed.
+
+Error bits and axis states are those of :mod:`fleet.can_codec` (ODrive firmware 0.6 values).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+from numbers import Real
+
+import can
+
+from fleet.can_codec import (
+    AXIS_STATE_CLOSED_LOOP_CONTROL,
+    AXIS_STATE_IDLE,
+    CMD_ESTOP,
+    CMD_SET_INPUT_VEL,
+    ESTOP_REQUESTED,
+    MAX_NODE_ID,
+    MAX_STANDARD_ID,
+    REASON_UNKNOWN_ID,
+    WATCHDOG_TIMER_EXPIRED,
+    FrameError,
+    body_velocity,
+    decode_frame,
+    encode_encoder_estimates,
+    encode_heartbeat,
+    encode_set_input_vel,
+    rad_s_to_rev_s,
+    rev_s_to_rad_s,
+    wheel_speeds,
+)
+
+# Reasons that exist only at the driver level (decode-level reasons come from FrameError).
+REASON_OTHER_NODE = "other_node"  # not an error: the frame is for another axis
+REASON_VELOCITY_OUT_OF_RANGE = "velocity_out_of_range"
+REASON_ESTOPPED = "estopped"
+REASON_WATCHDOG_LATCHED = "watchdog_latched"
+REASON_NOT_A_COMMAND = "not_a_command"
+
+# Slack for float comparisons of accumulated simulation times (s).
+TIME_EPS = 1e-9
+
+
+def _check_real(name: str, value: object, *, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise ValueError(f"{name} must be a real number, got {value!r}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if positive and x <= 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    if nonneg and x < 0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    return x
+
+
+def addressed_node(msg: can.Message) -> int | None:
+    """Node id a frame is addressed to, or None if it cannot be attributed to any axis.
+
+    Error frames, 29-bit ids and ids wider than 11 bits belong to nobody; everything else
+    (including remote and wrong-length frames) belongs to ``id >> 5``, which is what lets a
+    driver ignore other axes' traffic before judging the frame's content.
+    """
+    arb = msg.arbitration_id
+    if msg.is_error_frame or msg.is_extended_id or not 0 <= arb <= MAX_STANDARD_ID:
+        return None
+    return arb >> 5
+
+
+@dataclass
+class DriverConfig:
+    """Parameters of one emulated axis.
+
+    - ``vel_limit_rev_s``: wheel-speed limit V in rev/s; commands above it are saturated.
+    - ``reject_factor``: commands with |vel| > reject_factor * vel_limit are refused outright
+      (``velocity_out_of_range``) -- such a value is a controller bug or a corrupted frame
+      rather than an aggressive command, so it is not silently clipped. Default 2.
+    - ``watchdog_timeout``: longest gap (s) between valid Set_Input_Vel before the axis stops.
+    - ``lag_tau``: first-order lag time constant (s) of the velocity loop, 0 = ideal.
+    - ``quantum_rev_s``: resolution of the applied velocity (rev/s), 0 = continuous.
+    - ``heartbeat_period``: heartbeat (and encoder) broadcast period (s).
+    - ``watchdog_latch``: True = real-ODrive behaviour, the axis stays IDLE after a watchdog
+      trip (until :meth:`MotorDriver.clear_errors`); False (default) = the next valid command
+      clears the bit and resumes, modelling a transient comms outage.
+    """
+
+    node_id: int
+    vel_limit_rev_s: float
+    watchdog_timeout: float = 0.2
+    lag_tau: float = 0.0
+    quantum_rev_s: float = 0.0
+    heartbeat_period: float = 0.1
+    reject_factor: float = 2.0
+    watchdog_latch: bool = False
+
+    def __post_init__(self) -> None:
+        node = self.node_id
+        if isinstance(node, bool) or not isinstance(node, int) or not 0 <= node <= MAX_NODE_ID:
+            raise ValueError(f"node_id must be an int in 0..{MAX_NODE_ID}, got {node!r}")
+        _check_real("vel_limit_rev_s", self.vel_limit_rev_s, positive=True)
+        _check_real("watchdog_timeout", self.watchdog_timeout, positive=True)
+        _check_real("lag_tau", self.lag_tau, nonneg=True)
+        _check_real("quantum_rev_s", self.quantum_rev_s, nonneg=True)
+        _check_real("heartbeat_period", self.heartbeat_period, positive=True)
+        if _check_real("reject_factor", self.reject_factor) < 1.0:
+            raise ValueError(f"reject_factor must be >= 1, got {self.reject_factor!r}")
+        if self.quantum_rev_s > self.vel_limit_rev_s:
+            raise ValueError(
+                f"quantum_rev_s {self.quantum_rev_s!r} exceeds vel_limit_rev_s "
+                f"{self.vel_limit_rev_s!r}: every speed would quantise to 0"
+            )
+
+
+class MotorDriver:
+    """One ODrive axis in velocity control, fed CAN frames and stepped in time.
+
+    Starts in CLOSED_LOOP_CONTROL with a zero set-point; the watchdog arms at the first valid
+    Set_Input_Vel (a drive nobody has commanded yet is simply at rest, not in error).
+
+    Counters: ``accepted`` (frames acted upon: Set_Input_Vel, Estop), ``rejected`` (Counter of
+    reasons, never including ``other_node``), ``other_node`` (frames for other axes),
+    ``saturations`` (accepted commands clipped to the limit), ``watchdog_trips``, and
+    ``max_command_ratio`` (largest |Input_Vel| / vel_limit over every decodable Set_Input_Vel
+    for this node, whether accepted, clipped or refused).
+    """
+
+    def __init__(self, config: DriverConfig) -> None:
+        self.config = config
+        self.rejected: Counter[str] = Counter()
+        self.accepted = 0
+        self.saturations = 0
+        self.other_node = 0
+        self.watchdog_trips = 0
+        self.max_command_ratio = 0.0
+        self.axis_error = 0
+        self.axis_state = AXIS_STATE_CLOSED_LOOP_CONTROL
+        self.target_rev_s = 0.0  # set-point after saturation
+        self.applied_rev_s = 0.0  # velocity applied during the last step
+        self.pos_rev = 0.0
+        self._lag_state = 0.0
+        self._last_feed: float | None = None
+        self._last_heartbeat: float | None = None
+
+    @property
+    def node_id(self) -> int:
+        """CAN node id of this axis."""
+        return self.config.node_id
+
+    @property
+    def estopped(self) -> bool:
+        """True once an Estop has been received (latched until :meth:`clear_errors`)."""
+        return bool(self.axis_error & ESTOP_REQUESTED)
+
+    # -- frames in -----------------------------------------------------------------------
+
+    def _reject(self, reason: str) -> str:
+        self.rejected[reason] += 1
+        return reason
+
+    def handle(self, msg: can.Message, now: float) -> str | None:
+        """Act on one received frame at time ``now``; None if accepted, else the reason.
+
+        The reason is a FrameError reason from :func:`fleet.can_codec.decode_frame` or one of
+        ``other_node`` (not counted in ``rejected``), ``velocity_out_of_range``, ``estopped``,
+        ``watchdog_latched``, ``not_a_command`` (a decodable frame an axis does not consume,
+        e.g. a Heartbeat). A refused frame leaves the set-point and the watchdog untouched.
+        ``msg.timestamp`` is ignored; ``now`` is the time base.
+        """
+        now = _check_real("now", now)
+        node = addressed_node(msg)
+        if node is not None and node != self.config.node_id:
+            self.other_node += 1
+            return REASON_OTHER_NODE
+        try:
+            frame = decode_frame(msg)
+        except FrameError as exc:
+            return self._reject(exc.reason)
+        if frame.cmd_id == CMD_ESTOP:
+            self._estop()
+            self.accepted += 1
+            return None
+        if frame.cmd_id != CMD_SET_INPUT_VEL:
+            return self._reject(REASON_NOT_A_COMMAND)
+        vel = float(frame.signals["Input_Vel"])
+        limit = self.config.vel_limit_rev_s
+        self.max_command_ratio = max(self.max_command_ratio, abs(vel) / limit)
+        if self.estopped:
+            return self._reject(REASON_ESTOPPED)
+        if abs(vel) > self.config.reject_factor * limit:
+            return self._reject(REASON_VELOCITY_OUT_OF_RANGE)
+        if self.axis_error & WATCHDOG_TIMER_EXPIRED:
+            if self.config.watchdog_latch:
+                return self._reject(REASON_WATCHDOG_LATCHED)
+            self.axis_error &= ~WATCHDOG_TIMER_EXPIRED
+            self.axis_state = AXIS_STATE_CLOSED_LOOP_CONTROL
+        if abs(vel) > limit:
+            vel = math.copysign(limit, vel)
+            self.saturations += 1
+        self.target_rev_s = vel
+        self._last_feed = now
+        self.accepted += 1
+        return None
+
+    def _disarm(self, error_bit: int) -> None:
+        self.axis_error |= error_bit
+        self.axis_state = AXIS_STATE_IDLE
+        self.target_rev_s = 0.0
+        self._lag_state = 0.0
+        self.applied_rev_s = 0.0
+        self._last_feed = None
+
+    def _estop(self) -> None:
+        self._disarm(ESTOP_REQUESTED)
+
+    def clear_errors(self) -> None:
+        """Out-of-band reset (like ODrive's Clear_Errors + closed-loop request): zero set-point."""
+        self.axis_error = 0
+        self.axis_state = AXIS_STATE_CLOSED_LOOP_CONTROL
+        self.target_rev_s = 0.0
+        self._lag_state = 0.0
+        self._last_feed = None
+
+    # -- time ----------------------------------------------------------------------------
+
+    def _quantise(self, vel: float) -> float:
+        q = self.config.quantum_rev_s
+        if q <= 0.0:
+            return vel
+        out = math.copysign(math.floor(abs(vel) / q + 0.5) * q, vel)
+        limit = self.config.vel_limit_rev_s
+        if abs(out) > limit + TIME_EPS * q:
+            out = math.copysign(math.floor(limit / q) * q, vel)
+        return out
+
+    def advance(self, now: float, dt: float) -> float:
+        """Move the axis over ``[now, now + dt]``; return the velocity (rev/s) applied over it.
+
+        Watchdog: if the step would end more than ``watchdog_timeout`` after the last valid
+        Set_Input_Vel, the axis trips *for this whole step* (WATCHDOG_TIMER_EXPIRED, IDLE,
+        velocity 0), so the wheel never turns longer than ``watchdog_timeout`` after the last
+        command. IDLE (watchdog or Estop) stops the wheel at once; coasting is not modelled.
+        Otherwise the set-point goes through the exact first-order lag (step average) and then
+        the quantiser; position integrates the returned value.
+        """
+        now = _check_real("now", now)
+        dt = _check_real("dt", dt, positive=True)
+        cfg = self.config
+        if (
+            self._last_feed is not None
+            and self.axis_state == AXIS_STATE_CLOSED_LOOP_CONTROL
+            and now + dt - self._last_feed > cfg.watchdog_timeout + TIME_EPS
+        ):
+            self._disarm(WATCHDOG_TIMER_EXPIRED)
+            self.watchdog_trips += 1
+        if self.axis_state != AXIS_STATE_CLOSED_LOOP_CONTROL:
+            self.applied_rev_s = 0.0
+            return 0.0
+        u = self.target_rev_s
+        if cfg.lag_tau > 0.0:
+            decay = math.exp(-dt / cfg.lag_tau)
+            x0 = self._lag_state
+            average = u + (x0 - u) * cfg.lag_tau * (1.0 - decay) / dt
+            self._lag_state = u + (x0 - u) * decay
+        else:
+            average = u
+            self._lag_state = u
+        applied = self._quantise(average)
+        self.applied_rev_s = applied
+        self.pos_rev += applied * dt
+        return applied
+
+    # -- frames out ----------------------------------------------------------------------
+
+    def heartbeat_due(self, now: float) -> bool:
+        """True if no heartbeat was sent yet or ``heartbeat_period`` has elapsed since."""
+        if self._last_heartbeat is None:
+            return True
+        return now - self._last_heartbeat >= self.config.heartbeat_period - TIME_EPS
+
+    def heartbeat(self, now: float) -> can.Message:
+        """Heartbeat with the current error bits and state; marks it as sent at ``now``."""
+        msg = encode_heartbeat(self.node_id, self.axis_error, self.axis_state, timestamp=now)
+        self._last_heartbeat = now
+        return msg
+
+    def encoder_estimates(self, now: float = 0.0) -> can.Message:
+        """Get_Encoder_Estimates data frame: integrated position and last applied velocity."""
+        return encode_encoder_estimates(
+            self.node_id, self.pos_rev, self.applied_rev_s, timestamp=now
+        )
+
+
+class DifferentialDrive:
+    """A robot's two wheel axes on one bus, plus the differential-drive kinematics.
+
+    Forward is positive on both wheels. ``handle`` routes a frame to the axis it addresses;
+    frames no axis can own (error frames, 29-bit ids) are counted in ``unrouted``. The
+    ``rejected``/``accepted``/``saturations`` properties aggregate over both axes.
+    """
+
+    def __init__(
+        self, left: MotorDriver, right: MotorDriver, wheel_radius: float, track: float
+    ) -> None:
+        if left.node_id == right.node_id:
+            raise ValueError(f"left and right axes share node_id {left.node_id!r}")
+        self.left = left
+        self.right = right
+        self.wheel_radius = _check_real("wheel_radius", wheel_radius, positive=True)
+        self.track = _check_real("track", track, positive=True)
+        self.unrouted: Counter[str] = Counter()
+        self.other_node = 0
+
+    def handle(self, msg: can.Message, now: float) -> str | None:
+        """Deliver one frame to the addressed axis; None if accepted, else the reason."""
+        node = addressed_node(msg)
+        if node == self.left.node_id:
+            return self.left.handle(msg, now)
+        if node == self.right.node_id:
+            return self.right.handle(msg, now)
+        if node is not None:
+            self.other_node += 1
+            return REASON_OTHER_NODE
+        # addressed_node() is None only for frames decode_frame() refuses; the fallback
+        # reason is defensive.
+        reason = REASON_UNKNOWN_ID
+        try:
+            decode_frame(msg)
+        except FrameError as exc:
+            reason = exc.reason
+        self.unrouted[reason] += 1
+        return reason
+
+    def advance(self, now: float, dt: float) -> tuple[float, float]:
+        """Step both axes; body (v m/s, w rad/s) from the wheel speeds actually applied."""
+        left = rev_s_to_rad_s(self.left.advance(now, dt))
+        right = rev_s_to_rad_s(self.right.advance(now, dt))
+        return body_velocity(left, right, self.wheel_radius, self.track)
+
+    def command_frames(self, v: float, w: float, now: float = 0.0) -> list[can.Message]:
+        """Set_Input_Vel frames (left, right) a controller sends to ask for body (v, w)."""
+        omega_l, omega_r = wheel_speeds(v, w, self.wheel_radius, self.track)
+        return [
+            encode_set_input_vel(self.left.node_id, rad_s_to_rev_s(omega_l), timestamp=now),
+            encode_set_input_vel(self.right.node_id, rad_s_to_rev_s(omega_r), timestamp=now),
+        ]
+
+    def due_frames(self, now: float) -> list[can.Message]:
+        """Heartbeat + encoder estimates of each axis whose heartbeat is due at ``now``."""
+        out: list[can.Message] = []
+        for axis in (self.left, self.right):
+            if axis.heartbeat_due(now):
+                out.append(axis.heartbeat(now))
+                out.append(axis.encoder_estimates(now))
+        return out
+
+    @property
+    def rejected(self) -> Counter[str]:
+        """Refusals by reason over both axes and unroutable frames (a fresh Counter)."""
+        return self.unrouted + self.left.rejected + self.right.rejected
+
+    @property
+    def accepted(self) -> int:
+        """Frames acted upon by either axis."""
+        return self.left.accepted + self.right.accepted
+
+    @property
+    def saturations(self) -> int:
+        """Commands clipped to the velocity limit by either axis."""
+        return self.left.saturations + self.right.saturations
+
+    @property
+    def max_wheel_ratio(self) -> float:
+        """Largest |commanded wheel speed| / limit seen so far on either wheel."""
+        return max(self.left.max_command_ratio, self.right.max_command_ratio)

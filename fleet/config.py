@@ -339,7 +339,8 @@ def _read_zenoh(rd: _Reader, value: Any) -> ZenohSpec:
     endpoint = spec.get("world_endpoint")
     if endpoint is not None and not (isinstance(endpoint, str)
                                      and re.match(r"^[a-z]+/.+:\d+$", endpoint)):
-        raise rd.fail("zenoh.world_endpoint", f"must look like tcp/127.0.0.1:7447, got {endpoint!r}")
+        raise rd.fail("zenoh.world_endpoint",
+                      f"must look like tcp/127.0.0.1:7447, got {endpoint!r}")
     config_file = spec.get("config_file")
     if config_file is not None and not isinstance(config_file, str):
         raise rd.fail("zenoh.config_file", f"must be a path, got {config_file!r}")

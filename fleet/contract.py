@@ -149,7 +149,8 @@ def _unpack(topic: str, payload: bytes) -> dict[str, Any]:
     if not isinstance(body, dict):
         raise MessageError(topic, "<payload>", f"expected a map, got {type(body).__name__}")
     if body.get("schema") != SCHEMA_VERSION:
-        raise MessageError(topic, "schema", f"expected {SCHEMA_VERSION}, got {body.get('schema')!r}")
+        raise MessageError(topic, "schema",
+                           f"expected {SCHEMA_VERSION}, got {body.get('schema')!r}")
     return body
 
 

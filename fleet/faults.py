@@ -4,9 +4,13 @@ Nothing here reads a clock or touches Zenoh. Every call takes ``now`` in seconds
 time in lockstep runs, the run's wall clock in realtime runs. All times in a spec (delays,
 windows, ``kill_at``) are on that same clock.
 
-Time is quantised to integer nanoseconds (``round(t * 1e9)``) before any comparison. That is
-what makes lockstep exact: a message offered at ``10 * 0.01`` with a 0.05 s delay is due at
-``15 * 0.01`` although ``0.1 + 0.05 != 0.15`` in floating point, and never at tick 14.
+Times are put on an integer nanosecond grid (``round(t * 1e9)``) before any comparison; a
+delivery time ``now + delay + ...`` is summed in seconds and rounded once. That is what makes
+lockstep exact: a message offered at ``10 * 0.01`` with a 0.05 s delay is due at ``15 * 0.01``
+although ``0.1 + 0.05 != 0.15`` in floating point, and never at tick 14; the same holds for
+any tick length (1/60 s included). `FaultyLink.due` allows 1 ns of slack, so float error can
+never push a message to the next tick (it may be due at most ~1.5 ns early). Delivery times
+that agree to the nanosecond are ties, kept in offer order.
 
 Windows (partitions, outages, frozen spans) are half-open, ``t_start <= now < t_end``;
 ``t_end`` may be ``inf``.
@@ -41,6 +45,9 @@ _ROBOT_TARGET = re.compile(r"robot:(\d+)")
 
 
 # --- time and randomness -----------------------------------------------------------------
+
+
+_SLACK_NS = 1
 
 
 def _to_ns(t: float) -> int:
@@ -323,8 +330,6 @@ class FaultyLink:
         self.spec = spec
         self.name = name
         self._rng = rng
-        self._delay_ns = _to_ns(spec.delay)
-        self._reorder_ns = _to_ns(spec.reorder_delay)
         self._partitions_ns = _windows_ns(spec.partitions)
         self._bad = False
         self._queue: list[tuple[int, int, object]] = []
@@ -362,23 +367,27 @@ class FaultyLink:
         if u[2] < spec.loss:
             self.lost_random += 1
             return
-        self._schedule(payload, now_ns, z[0], u[4])
+        self._schedule(payload, now, float(z[0]), float(u[4]))
         if u[3] < spec.duplicate:
             self.duplicated += 1
-            self._schedule(payload, now_ns, z[1], u[5])
+            self._schedule(payload, now, float(z[1]), float(u[5]))
 
-    def _schedule(self, payload: object, now_ns: int, z: float, u_reorder: float) -> None:
-        at = now_ns + self._delay_ns + _to_ns(abs(z) * self.spec.jitter)
+    def _schedule(self, payload: object, now: float, z: float, u_reorder: float) -> None:
+        # Sum in seconds and round once: rounding each term onto the grid separately would
+        # make 1/60 + 1/60 land 1 ns after 2/60 and miss its tick.
+        at = now + self.spec.delay + abs(z) * self.spec.jitter
         if u_reorder < self.spec.reorder:
             self.reordered += 1
-            at += self._reorder_ns
+            at += self.spec.reorder_delay
         # The sequence number breaks ties in offer order and keeps payloads out of comparisons.
-        heapq.heappush(self._queue, (at, self._seq, payload))
+        heapq.heappush(self._queue, (_to_ns(at), self._seq, payload))
         self._seq += 1
 
     def due(self, now: float) -> list[object]:
         """Pop every payload due at or before `now`, by delivery time, ties in offer order."""
-        now_ns = _to_ns(now)
+        # 1 ns of slack: a sum that sits on a half nanosecond may round up while the tick's
+        # own time rounds down, and a tick must never miss a message by float error.
+        now_ns = _to_ns(now) + _SLACK_NS
         out = []
         while self._queue and self._queue[0][0] <= now_ns:
             out.append(heapq.heappop(self._queue)[2])

@@ -39,5 +39,5 @@ class WorldBackend(ABC):
         """How many commands of each robot the physical limit cut, so far."""
         return {}
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - optional hook, most worlds hold nothing
         """Release hardware; called once on the way out."""

@@ -47,6 +47,8 @@ from sim_world.kinematics import formation_errors_truth
 
 log = logging.getLogger("fleet.world")
 
+STATS_TIMEOUT_S = 2.0  # how long the world waits for the robots' counters at the end
+
 
 class RunStopped(Exception):
     """SIGINT/SIGTERM asked the world to stop."""
@@ -242,9 +244,10 @@ class WorldNode:
                     self.running = False
                     sim_wall = time.monotonic() - t_sim
                 # Ask the robots for their counters; those still alive answer at once.
+                reporting = everyone & self.alive  # those alive now answer at once
                 control.put(encode_control(ControlMsg("end", self.tick)))
                 with contextlib.suppress(RunStopped, RobotLost):
-                    self._wait(lambda: set(self.robot_stats) >= (everyone & self.alive), 2.0)
+                    self._wait(lambda: set(self.robot_stats) >= reporting, STATS_TIMEOUT_S)
                 summary = self._summary(outcome, error, startup, sim_wall)
                 recorder.write_summary(summary)
                 self._write_events()
@@ -252,13 +255,14 @@ class WorldNode:
 
     def _run_lockstep(self, sensors: dict[int, OutLink], recorder: RunRecorder) -> None:
         held = {r: (0.0, 0.0) for r in self.robot_ids}
+        everyone = set(self.robot_ids)
+        pending: dict[int, CommandMsg] = {}
         for k in range(self.config.n_ticks):
             self.tick = k
             t = k * self.config.dt
             self._publish_sensors(sensors, k, t)
-            pending: dict[int, CommandMsg] = {}
-            everyone = set(self.robot_ids)
-            if not self._wait(lambda: set(pending) >= everyone, self.config.tick_timeout,
+            pending.clear()
+            if not self._wait(lambda: pending.keys() >= everyone, self.config.tick_timeout,
                               pending):
                 for robot in everyone - set(pending):
                     self.stats.tick_timeouts[robot] = self.stats.tick_timeouts.get(robot, 0) + 1

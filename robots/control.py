@@ -138,7 +138,8 @@ def theorem1_feasibility(a_i: float, a_j: float, b_j: float, d_j: float) -> Feas
     margin = bound - a_i
     equal = math.isclose(a_i, bound, rel_tol=EQUALITY_RTOL)
     if margin > 0.0 and not equal:
-        return Feasibility(True, margin, bound, False, f"a_i={a_i:g} < min{{a_j, d_j b_j}}={bound:g}")
+        return Feasibility(True, margin, bound, False,
+                           f"a_i={a_i:g} < min{{a_j, d_j b_j}}={bound:g}")
     if equal and not math.isclose(a_j, d_j * b_j, rel_tol=EQUALITY_RTOL):
         return Feasibility(
             True, 0.0, bound, True,

@@ -10,8 +10,12 @@ import numpy as np
 from fleet.config import ScenarioConfig
 from fleet.contract import Reading
 from fleet.world_api import WorldBackend
-from sim_world.kinematics import noisy_measurements, relative_measurements, saturate_to_ellipse, \
-    unicycle_step
+from sim_world.kinematics import (
+    noisy_measurements,
+    relative_measurements,
+    saturate_to_ellipse,
+    unicycle_step,
+)
 
 
 def stream(seed: int, name: str) -> np.random.Generator:

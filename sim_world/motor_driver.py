@@ -255,6 +255,7 @@ class MotorDriver:
         command. IDLE (watchdog or Estop) stops the wheel at once; coasting is not modelled.
         Otherwise the set-point goes through the exact first-order lag (step average) and then
         the quantiser; position integrates the returned value.
+        Keep ``dt`` well below ``watchdog_timeout``: a step longer than it always trips.
         """
         now = _check_real("now", now)
         dt = _check_real("dt", dt, positive=True)

@@ -100,7 +100,7 @@ def test_delay_from_0_1_is_due_at_15_times_dt() -> None:
 
 @settings(max_examples=300, deadline=None)
 @given(k=st.integers(0, 1_000_000), m=st.integers(0, 200),
-       dt=st.sampled_from([0.01, 0.001, 0.005, 0.02, 0.1, 1 / 60]))
+       dt=st.sampled_from([0.01, 0.001, 0.005, 0.02, 0.1, 1 / 60]) | st.floats(1e-3, 0.1))
 def test_delay_of_m_ticks_is_due_exactly_m_ticks_later(k: int, m: int, dt: float) -> None:
     lk = link(LinkFaultSpec(delay=m * dt))
     lk.offer("x", k * dt)

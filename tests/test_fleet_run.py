@@ -1,0 +1,201 @@
+"""The spine end to end: `fleet run` starts real processes that talk over real Zenoh."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from fleet_helpers import (
+    PAPER,
+    ROOT,
+    children_of,
+    errors_by_tick,
+    fleet_cmd,
+    is_running,
+    kill_all,
+    read_rows,
+    run_fleet,
+    wait_until,
+)
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess]:
+    out = tmp_path_factory.mktemp("paper")
+    result = run_fleet("run", str(PAPER), "--out", str(out), "--quiet")
+    return out, result
+
+
+def test_paper_scenario_converges_inside_the_ellipse(paper_run) -> None:
+    out, result = paper_run
+    assert result.returncode == 0, result.stderr + result.stdout
+    rows = read_rows(out / "errors.csv")
+    assert len(rows) == 2 * 3000
+    last = {int(r["follower"]): float(r["E"]) for r in rows if float(r["t"]) >= 29.99 - 1e-9}
+    assert set(last) == {2, 3}
+    assert all(e < 1e-3 for e in last.values()), last
+    # Every follower command, as the robot sent it, inside its ellipse at every tick.
+    assert max(float(r["ellipse"]) for r in rows) <= 1.0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "completed"
+    assert all(n == 0 for n in summary["world"]["saturations"].values())
+    assert summary["seed"] == 0 and summary["clock"] == "lockstep"
+    for link, counts in summary["links"].items():
+        assert counts["sent"] == counts["received"] == 3000, link
+    for name in ("fig5_trajectories", "fig6_formation_errors", "fig7_velocities",
+                 "fig8_constraint_ellipses"):
+        png = out / "figures" / f"{name}.png"
+        assert png.read_bytes()[:4] == b"\x89PNG"
+    assert "figures" in result.stdout
+
+
+def single_process_oracle(config_path: Path) -> dict[tuple[float, int], float]:
+    """The paper's equations computed in one process, written out independently of the
+    project's modules: (2) integrated exactly, (9)-(10), (24)-(25)."""
+    raw = yaml.safe_load(config_path.read_text())
+    dt, n_ticks = raw["dt"], round(raw["duration"] / raw["dt"])
+    a, b, d = math.sqrt(2), math.sqrt(32), 1.0
+    poses = [[0.0, 0.0, math.pi / 2], [-1.5, -1.5, 0.0], [-3.0, -0.5, -math.pi / 2]]
+    out = {}
+    for k in range(n_ticks):
+        t = k * dt
+        v1 = 0.5 * math.sin(t) + 0.5
+        cmds = [(v1, v1 / 2 if t < 7.5 else -v1 / 2)]
+        for j in (1, 2):
+            (xi, yi, thi), (xj, yj, thj) = poses[j - 1], poses[j]
+            lij = math.hypot(xi - xj, yi - yj)
+            psi = math.atan2(yi - yj, xi - xj) - thj
+            beta = thi - thj
+            x, y = lij * math.cos(psi) - d, lij * math.sin(psi)
+            out[(round(t, 6), j + 1)] = math.hypot(x, y)
+            vi = cmds[j - 1][0]
+            lam_x, lam_y = min(abs(x), 1), min(abs(y), 1)
+            sx, sy = math.copysign(1, x) if x else 0, math.copysign(1, y) if y else 0
+            cv = a * math.sqrt(max(0.0, 1 - (vi * math.sin(beta) / (d * b)) ** 2))
+            bw = b * math.sqrt(max(0.0, 1 - (vi * math.cos(beta) / a) ** 2))
+            vj = lam_x / 2 * (sx * cv - vi * math.cos(beta)) + vi * math.cos(beta)
+            wj = lam_y / 2 * (sy * bw - vi * math.sin(beta) / d) + vi * math.sin(beta) / d
+            cmds.append((vj, wj))
+        for pose, (v, w) in zip(poses, cmds):
+            th = pose[2]
+            if abs(w) > 1e-12:
+                pose[0] += v / w * (math.sin(th + w * dt) - math.sin(th))
+                pose[1] -= v / w * (math.cos(th + w * dt) - math.cos(th))
+            else:
+                pose[0] += v * dt * math.cos(th)
+                pose[1] += v * dt * math.sin(th)
+            pose[2] = th + w * dt
+    return out
+
+
+def test_distributed_lockstep_matches_a_single_process_computation(paper_run) -> None:
+    out, result = paper_run
+    assert result.returncode == 0
+    recorded = errors_by_tick(out / "errors.csv")
+    expected = single_process_oracle(PAPER)
+    assert recorded.keys() == expected.keys()
+    worst = max(abs(recorded[k] - expected[k]) for k in expected)
+    assert worst < 1e-6, worst
+
+
+def test_same_seed_with_noise_gives_identical_errors(tmp_path: Path) -> None:
+    noise = ["--set", "noise={l: 0.01, psi: 0.005, beta: 0.005}", "--duration", "4"]
+    runs = []
+    for name, seed in (("a", "5"), ("b", "5"), ("c", "6")):
+        cfg = tmp_path / f"{name}.yaml"
+        raw = yaml.safe_load(PAPER.read_text())
+        for robot in raw["robots"][1:]:
+            robot.pop("noise")
+        cfg.write_text(yaml.safe_dump(raw))
+        result = run_fleet("run", str(cfg), "--out", str(tmp_path / name), "--seed", seed,
+                           "--quiet", "--no-figures", *noise)
+        assert result.returncode == 0, result.stderr
+        runs.append((tmp_path / name / "errors.csv").read_bytes())
+    assert runs[0] == runs[1]
+    assert runs[0] != runs[2]  # the noise is really on, and the seed drives it
+
+
+def test_ctrl_c_stops_every_process_and_keeps_the_csvs(tmp_path: Path) -> None:
+    out = tmp_path / "interrupted"
+    parent = subprocess.Popen(fleet_cmd("run", str(PAPER), "--out", str(out), "--quiet",
+                                        "--duration", "600", "--no-figures"),
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    pids: list[int] = []
+    try:
+        states = out / "states.csv"
+        wait_until(lambda: states.exists() and states.stat().st_size > 20_000, 60,
+                   "the run to record some ticks")
+        pids = children_of(parent.pid)
+        assert len(pids) == 4  # the world and three robots
+        parent.send_signal(signal.SIGINT)
+        t0 = time.monotonic()
+        parent.wait(timeout=10)
+        wait_until(lambda: not any(is_running(p) for p in pids), 5, "every child to exit")
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        kill_all([parent.pid, *pids])
+    assert parent.returncode == 130
+    rows = read_rows(out / "states.csv")
+    assert len(rows) > 100 and all(None not in r.values() and "" not in r.values()
+                                   for r in rows)
+    assert len(read_rows(out / "errors.csv")) > 50
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "stopped"
+
+
+def test_a_killed_robot_fails_the_run(tmp_path: Path) -> None:
+    out = tmp_path / "crash"
+    parent = subprocess.Popen(fleet_cmd("run", str(PAPER), "--out", str(out), "--quiet",
+                                        "--duration", "600", "--no-figures"),
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
+    pids: list[int] = []
+    try:
+        states = out / "states.csv"
+        wait_until(lambda: states.exists() and states.stat().st_size > 20_000, 60,
+                   "the run to record some ticks")
+        pids = children_of(parent.pid)
+        robot2 = [p for p in pids if "--id\x002" in Path(f"/proc/{p}/cmdline").read_text()]
+        assert len(robot2) == 1
+        os.kill(robot2[0], signal.SIGKILL)
+        stdout, stderr = parent.communicate(timeout=30)
+    finally:
+        kill_all([parent.pid, *pids])
+    assert parent.returncode == 1
+    assert "robot-2 exited with -9" in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "robot_lost" and "robot 2 left" in summary["error"]
+    assert not any(is_running(p) for p in pids)
+
+
+def test_a_broken_config_fails_before_any_process_starts(tmp_path: Path) -> None:
+    raw = yaml.safe_load(PAPER.read_text())
+    raw["robots"][1]["d"] = -1
+    cfg = tmp_path / "broken.yaml"
+    cfg.write_text(yaml.safe_dump(raw))
+    result = run_fleet("run", str(cfg), "--out", str(tmp_path / "never"))
+    assert result.returncode == 2
+    assert f"{cfg}: robots[1].d: must be > 0" in result.stderr
+    assert not (tmp_path / "never").exists()
+
+
+def test_realtime_clock_runs_and_counts(tmp_path: Path) -> None:
+    out = tmp_path / "rt"
+    result = run_fleet("run", str(PAPER), "--out", str(out), "--clock", "realtime",
+                       "--duration", "3", "--quiet", "--no-figures")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["clock"] == "realtime" and summary["ticks_completed"] == 300
+    assert summary["wall_time_s"]["simulation"] >= 2.9  # ticks at the wall-clock period
+    assert "missing_commands" in summary["world"]
+    rows = read_rows(out / "errors.csv")
+    first = [float(r["E"]) for r in rows[:2]]
+    final = [float(r["E"]) for r in rows[-2:]]
+    assert all(f < i for f, i in zip(final, first))  # the column is forming

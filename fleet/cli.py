@@ -139,7 +139,8 @@ def cmd_world(args: argparse.Namespace) -> int:
     options = world_options(config.zenoh.world_endpoint, _session_options(args, config))
     summary = world_node.main(
         config, run_id=args.run_id, out_dir=Path(args.out), options=options,
-        progress=sys.stdout if args.progress else None, startup_timeout=args.startup_timeout)
+        progress=sys.stdout if args.progress else None, startup_timeout=args.startup_timeout,
+        resume=args.resume)
     if summary["outcome"] == "completed":
         return 0
     logging.getLogger("fleet.world").error("run %s: %s", summary["outcome"], summary["error"])
@@ -189,6 +190,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--progress", action="store_true", help="JSON progress lines on stdout")
     p.add_argument("--startup-timeout", type=float, default=60.0,
                    help="s to wait for every robot to be alive")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run recorded in --out from its last complete tick")
     p.set_defaults(func=cmd_world)
 
     p = sub.add_parser("robot", help="run one robot process by hand")

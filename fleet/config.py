@@ -18,6 +18,7 @@ from typing import Any
 
 import yaml
 
+from fleet.faults import FaultPlan
 from robots.control import CONTROLLERS, Feasibility, theorem1_feasibility, wheel_constraint
 from robots.trajectory import TRAJECTORY_KINDS, create_trajectory
 
@@ -105,6 +106,19 @@ class RobotSpec:
 
 
 @dataclass(frozen=True)
+class SafetySpec:
+    """What a robot does when data stops (docs/contract.md), in seconds.
+
+    In lockstep the ages are in simulated time (t of the tick minus t of the data), so a
+    fault experiment repeats exactly; a wall-clock watchdog of `max_reading_age` covers a
+    world that stops ticking altogether.
+    """
+
+    max_reading_age: float = 0.5  # older reading -> command a stop
+    max_leader_age: float = 0.5  # older leader velocity -> assume the leader stopped
+
+
+@dataclass(frozen=True)
 class ZenohSpec:
     mode: str = "peer"
     world_endpoint: str | None = None  # where the world listens; peers connect there
@@ -126,6 +140,8 @@ class ScenarioConfig:
     zenoh: ZenohSpec
     allow_infeasible: bool
     feasibility: tuple[tuple[int, int, Feasibility], ...]
+    safety: SafetySpec
+    faults: FaultPlan
     raw: dict[str, Any] = field(repr=False)
 
     @property
@@ -151,6 +167,9 @@ class ScenarioConfig:
                 "connect": list(self.zenoh.connect), "listen": list(self.zenoh.listen),
                 "config_file": self.zenoh.config_file,
             },
+            "safety": {"max_reading_age": self.safety.max_reading_age,
+                       "max_leader_age": self.safety.max_leader_age},
+            "faults": copy.deepcopy(self.raw.get("faults") or {}),
             "robots": [_robot_mapping(r) for r in self.robots],
         }
 
@@ -223,7 +242,7 @@ class _Reader:
 
 ROBOT_KEYS = {"id", "pose", "a", "b", "wheels", "d", "noise", "controller", "trajectory"}
 TOP_KEYS = {"name", "seed", "clock", "dt", "duration", "tick_timeout", "controller", "robots",
-            "zenoh", "allow_infeasible", "noise"}
+            "zenoh", "allow_infeasible", "noise", "safety", "faults"}
 
 
 def _read_controller(rd: _Reader, value: Any, key: str, default: ControllerSpec) -> ControllerSpec:
@@ -353,6 +372,31 @@ def _read_zenoh(rd: _Reader, value: Any) -> ZenohSpec:
     )
 
 
+def _read_safety(rd: _Reader, value: Any) -> SafetySpec:
+    spec = rd.mapping(value, "safety")
+    rd.known(spec, "safety", {"max_reading_age", "max_leader_age"})
+    default = SafetySpec()
+    return SafetySpec(*(rd.number(spec.get(k, getattr(default, k)), f"safety.{k}", positive=True)
+                        for k in ("max_reading_age", "max_leader_age")))
+
+
+def _read_faults(rd: _Reader, value: Any, n_robots: int) -> FaultPlan:
+    try:
+        plan = FaultPlan.from_mapping(value or {}, rd.source)
+    except ValueError as exc:
+        # FaultPlan words its errors "<file>: faults.<key>: <rule>"; keep the key for callers.
+        text = str(exc).removeprefix(f"{rd.source}: ")
+        key, _, rule = text.partition(": ")
+        raise rd.fail(key, rule or text) from exc
+    for n, (robot, _) in enumerate(plan.sensors):
+        if robot != "*" and robot > n_robots:
+            raise rd.fail(f"faults.sensors[{n}].robot", f"no robot {robot} in this scenario")
+    for n, fault in enumerate(plan.processes):
+        if fault.robot_id is not None and fault.robot_id > n_robots:
+            raise rd.fail(f"faults.processes[{n}].target", f"no {fault.target} in this scenario")
+    return plan
+
+
 def parse_config(raw: Any, source: str = "<config>", *,
                  allow_infeasible: bool | None = None) -> ScenarioConfig:
     """Validate a scenario mapping; `source` names it in every error."""
@@ -397,7 +441,10 @@ def parse_config(raw: Any, source: str = "<config>", *,
         dt=dt, duration=duration,
         tick_timeout=rd.number(top.get("tick_timeout", 5.0), "tick_timeout", positive=True),
         robots=robots, zenoh=_read_zenoh(rd, top.get("zenoh")),
-        allow_infeasible=allow, feasibility=feasibility, raw=copy.deepcopy(dict(top)),
+        allow_infeasible=allow, feasibility=feasibility,
+        safety=_read_safety(rd, top.get("safety")),
+        faults=_read_faults(rd, top.get("faults"), len(robots)),
+        raw=copy.deepcopy(dict(top)),
     )
 
 

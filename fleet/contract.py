@@ -16,6 +16,7 @@ import msgpack
 
 SCHEMA_VERSION = 1
 ROOT = "fleet"
+MAX_ITEMS = 64  # data items in one message: more is a broken or hostile sender
 
 
 class MessageError(ValueError):
@@ -87,31 +88,54 @@ class Keys:
 
 
 # --- message schemas --------------------------------------------------------------------
+#
+# Each message has two parts. The envelope (`tick`, `t`, and for the world's flags) is the
+# simulator's control plane: in lockstep it is what lets a tick end, and it always arrives.
+# The data (`readings`, `commands`) is what crosses the link as a robot would see it: zero,
+# one or several items per tick once faults delay, drop, duplicate or reorder them. A
+# receiver uses the newest item it has (largest `t`).
 
 
 @dataclass(frozen=True)
 class Reading:
     """Range l_ij (m), bearing psi_ij (rad, from the follower's heading) and relative
-    heading beta_ij = theta_i - theta_j (rad) of a follower's leader."""
+    heading beta_ij = theta_i - theta_j (rad) of a follower's leader, measured at t."""
 
+    tick: int
+    t: float
     l: float
     psi: float
     beta: float
 
 
 @dataclass(frozen=True)
-class SensorMsg:
+class Command:
+    """A (v, w) command computed at tick `tick` (time t): v in m/s, w in rad/s."""
+
     tick: int
-    t: float  # simulated time of the reading, s
-    reading: Reading | None  # None for the head, and for a follower whose sensor saw nothing
+    t: float
+    v: float
+    w: float
+
+
+@dataclass(frozen=True)
+class SensorMsg:
+    """World -> robot, once per tick."""
+
+    tick: int
+    t: float  # simulated time of the tick, s
+    readings: tuple[Reading, ...]  # delivered this tick (none for the head)
+    lead_expected: bool  # lockstep: the leader takes part in this tick, wait for its lead
 
 
 @dataclass(frozen=True)
 class CommandMsg:
-    tick: int  # the sensor tick this command answers
+    """Robot -> world (`cmd`) and robot -> follower (`lead`), once per answered tick."""
+
+    tick: int  # the sensor tick this message answers
     t: float
-    v: float  # m/s
-    w: float  # rad/s
+    commands: tuple[Command, ...]  # delivered this tick
+    sent: tuple[float, float] | None = None  # cmd only: the command as sent, for recording
 
 
 @dataclass(frozen=True)
@@ -125,12 +149,16 @@ def _pack(body: dict[str, Any]) -> bytes:
 
 
 def encode_sensor(msg: SensorMsg) -> bytes:
-    reading = None if msg.reading is None else [msg.reading.l, msg.reading.psi, msg.reading.beta]
-    return _pack({"tick": msg.tick, "t": msg.t, "reading": reading})
+    return _pack({"tick": msg.tick, "t": msg.t, "lead_expected": msg.lead_expected,
+                  "readings": [[r.tick, r.t, r.l, r.psi, r.beta] for r in msg.readings]})
 
 
 def encode_command(msg: CommandMsg) -> bytes:
-    return _pack({"tick": msg.tick, "t": msg.t, "v": msg.v, "w": msg.w})
+    body: dict[str, Any] = {"tick": msg.tick, "t": msg.t,
+                            "commands": [[c.tick, c.t, c.v, c.w] for c in msg.commands]}
+    if msg.sent is not None:
+        body["sent"] = list(msg.sent)
+    return _pack(body)
 
 
 def encode_control(msg: ControlMsg) -> bytes:
@@ -154,8 +182,7 @@ def _unpack(topic: str, payload: bytes) -> dict[str, Any]:
     return body
 
 
-def _int(topic: str, body: dict[str, Any], field: str) -> int:
-    value = body.get(field)
+def _int(topic: str, value: Any, field: str) -> int:
     if type(value) is not int or value < 0:
         raise MessageError(topic, field, f"expected an integer >= 0, got {value!r}")
     return value
@@ -167,29 +194,51 @@ def _finite(topic: str, value: Any, field: str) -> float:
     return float(value)
 
 
+def _items(topic: str, body: dict[str, Any], field: str, width: int) -> list[list[Any]]:
+    items = body.get(field)
+    if not isinstance(items, list) or len(items) > MAX_ITEMS:
+        raise MessageError(topic, field, f"expected a list of at most {MAX_ITEMS} items, "
+                                         f"got {type(items).__name__}")
+    for n, item in enumerate(items):
+        if not isinstance(item, list) or len(item) != width:
+            raise MessageError(topic, f"{field}[{n}]", f"expected a list of {width} numbers, "
+                                                       f"got {item!r}")
+    return items
+
+
 def decode_sensor(topic: str, payload: bytes) -> SensorMsg:
     body = _unpack(topic, payload)
-    raw = body.get("reading", "missing")
-    if raw is None:
-        reading = None
-    elif isinstance(raw, list) and len(raw) == 3:
-        l_ij, psi, beta = (_finite(topic, x, f"reading[{n}]") for n, x in enumerate(raw))
+    readings = []
+    for n, item in enumerate(_items(topic, body, "readings", 5)):
+        where = f"readings[{n}]"
+        tick = _int(topic, item[0], f"{where}[0]")
+        t, l_ij, psi, beta = (_finite(topic, x, f"{where}[{i + 1}]")
+                              for i, x in enumerate(item[1:]))
         if l_ij < 0:
-            raise MessageError(topic, "reading[0]", f"range must be >= 0, got {l_ij!r}")
-        reading = Reading(l_ij, psi, beta)
-    else:
-        raise MessageError(topic, "reading", f"expected nil or [l, psi, beta], got {raw!r}")
-    return SensorMsg(_int(topic, body, "tick"), _finite(topic, body.get("t"), "t"), reading)
+            raise MessageError(topic, f"{where}[2]", f"range must be >= 0, got {l_ij!r}")
+        readings.append(Reading(tick, t, l_ij, psi, beta))
+    lead_expected = body.get("lead_expected")
+    if not isinstance(lead_expected, bool):
+        raise MessageError(topic, "lead_expected", f"expected true/false, got {lead_expected!r}")
+    return SensorMsg(_int(topic, body.get("tick"), "tick"),
+                     _finite(topic, body.get("t"), "t"), tuple(readings), lead_expected)
 
 
 def decode_command(topic: str, payload: bytes) -> CommandMsg:
     body = _unpack(topic, payload)
-    return CommandMsg(
-        _int(topic, body, "tick"),
-        _finite(topic, body.get("t"), "t"),
-        _finite(topic, body.get("v"), "v"),
-        _finite(topic, body.get("w"), "w"),
-    )
+    commands = []
+    for n, item in enumerate(_items(topic, body, "commands", 4)):
+        where = f"commands[{n}]"
+        tick = _int(topic, item[0], f"{where}[0]")
+        t, v, w = (_finite(topic, x, f"{where}[{i + 1}]") for i, x in enumerate(item[1:]))
+        commands.append(Command(tick, t, v, w))
+    sent = body.get("sent")
+    if sent is not None:
+        if not isinstance(sent, list) or len(sent) != 2:
+            raise MessageError(topic, "sent", f"expected [v, w], got {sent!r}")
+        sent = (_finite(topic, sent[0], "sent[0]"), _finite(topic, sent[1], "sent[1]"))
+    return CommandMsg(_int(topic, body.get("tick"), "tick"),
+                      _finite(topic, body.get("t"), "t"), tuple(commands), sent)
 
 
 def decode_control(topic: str, payload: bytes) -> ControlMsg:
@@ -197,12 +246,12 @@ def decode_control(topic: str, payload: bytes) -> ControlMsg:
     kind = body.get("kind")
     if kind not in ("end",):
         raise MessageError(topic, "kind", f"expected 'end', got {kind!r}")
-    return ControlMsg(kind, _int(topic, body, "tick"))
+    return ControlMsg(kind, _int(topic, body.get("tick"), "tick"))
 
 
 def decode_stats(topic: str, payload: bytes) -> tuple[int, dict[str, dict[str, int]], str]:
     body = _unpack(topic, payload)
-    robot = _int(topic, body, "robot")
+    robot = _int(topic, body.get("robot"), "robot")
     links = body.get("links")
     if not isinstance(links, dict) or not all(
         isinstance(name, str) and isinstance(c, dict)
@@ -214,6 +263,11 @@ def decode_stats(topic: str, payload: bytes) -> tuple[int, dict[str, dict[str, i
     if not isinstance(last_error, str):
         raise MessageError(topic, "last_error", f"expected a string, got {last_error!r}")
     return robot, links, last_error
+
+
+def newest(items: tuple[Any, ...]) -> Any:
+    """The item with the largest t (the freshest data), or None."""
+    return max(items, key=lambda item: item.t) if items else None
 
 
 # --- link names, as counted and as fault patterns match them -----------------------------

@@ -77,7 +77,7 @@ class Fleet:
 
     def start(self, name: str, args: Sequence[str], stdout: int | None = None) -> Child:
         log_path = self.out_dir / "logs" / f"{name}.log"
-        log_file = open(log_path, "wb")
+        log_file = open(log_path, "ab")  # a restarted process continues its log
         process = subprocess.Popen(
             [sys.executable, "-m", "fleet", *args], stdin=subprocess.DEVNULL,
             stdout=stdout if stdout is not None else log_file, stderr=log_file,
@@ -103,13 +103,20 @@ class Fleet:
         for child in self.children:
             child.log_file.close()
 
-    def failures(self) -> list[str]:
+    def failures(self, scheduled_kills: set[str]) -> list[str]:
+        """Children that ended badly, except the SIGKILLs the scenario scheduled."""
         out = []
         for child in self.children:
             code = child.process.returncode
+            if code == -signal.SIGKILL and child.name in scheduled_kills:
+                continue
             if code not in (0, None):
                 out.append(f"{child.name} exited with {code} (log: {child.log_path})")
         return out
+
+    def latest(self, name: str) -> Child | None:
+        matching = [c for c in self.children if c.name == name]
+        return matching[-1] if matching else None
 
 
 def _pump_lines(stream: IO[bytes], into: queue.SimpleQueue) -> None:
@@ -130,9 +137,20 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     run_id = new_run_id(config.name)
     endpoint = config.zenoh.world_endpoint or f"tcp/127.0.0.1:{free_loopback_port()}"
     common = _common_args(config_path, overrides, allow_infeasible, run_id)
+    world_args = ["world", *common, "--out", str(out_dir), "--listen", endpoint, "--progress",
+                  *extra_world_args]
     fleet = Fleet(out_dir)
+    scheduled = {("world" if f.target == "world" else f"robot-{f.robot_id}")
+                 for f in config.faults.processes}
+    world_restarts = sorted((f for f in config.faults.processes
+                             if f.target == "world" and f.restart_at is not None),
+                            key=lambda f: f.kill_at)
     interrupted = False
     world_exit: int | None = None
+
+    def start_robot(robot_id: int) -> None:
+        fleet.start(f"robot-{robot_id}", ["robot", *common, "--id", str(robot_id),
+                                          "--connect", endpoint, *extra_robot_args])
 
     def on_term(signum: int, _frame: object) -> None:
         raise KeyboardInterrupt
@@ -141,49 +159,34 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     bar = tqdm(total=config.n_ticks, unit="tick", desc=config.name, disable=not show_progress,
                file=sys.stderr, dynamic_ncols=True)
     try:
-        world = fleet.start("world", ["world", *common, "--out", str(out_dir), "--listen",
-                                      endpoint, "--progress", *extra_world_args],
-                            stdout=subprocess.PIPE)
+        world = fleet.start("world", world_args, stdout=subprocess.PIPE)
         for robot in config.robots:
-            fleet.start(f"robot-{robot.id}", ["robot", *common, "--id", str(robot.id),
-                                              "--connect", endpoint, *extra_robot_args])
-        lines: queue.SimpleQueue = queue.SimpleQueue()
-        threading.Thread(target=_pump_lines, args=(world.process.stdout, lines),
-                         daemon=True).start()
+            start_robot(robot.id)
         while True:
-            try:
-                line = lines.get(timeout=0.5)
-            except queue.Empty:
-                line = b""
-            if line is None:
-                break
-            if line:
-                try:
-                    bar.n = int(json.loads(line)["tick"])
-                    bar.refresh()
-                except (ValueError, KeyError, TypeError):
-                    pass
-            dead_robots = [c for c in fleet.children[1:] if c.process.poll() not in (None, 0)]
-            if dead_robots:
-                break  # a robot crashed: the world will notice too, but stop now
-        world_exit = world.process.wait(timeout=ROBOT_EXIT_GRACE_S + STOP_GRACE_S)
+            world_exit = _follow_world(world, fleet, bar, start_robot, scheduled)
+            if world_exit == -signal.SIGKILL and world_restarts:
+                fault = world_restarts.pop(0)
+                # The world is the clock: while it is down no simulated time passes, so
+                # its downtime is wall time (restart_at - kill_at).
+                time.sleep(max(0.0, fault.down_until - fault.kill_at))
+                world = fleet.start("world", [*world_args, "--resume"], stdout=subprocess.PIPE)
+                continue
+            break
         deadline = time.monotonic() + ROBOT_EXIT_GRACE_S
-        for child in fleet.children[1:]:
+        for child in fleet.running():
             try:
                 child.process.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 pass
     except KeyboardInterrupt:
         interrupted = True
-    except subprocess.TimeoutExpired:
-        pass
     finally:
         bar.close()
         fleet.stop()
         signal.signal(signal.SIGTERM, previous)
     summary_path = out_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
-    failures = fleet.failures()
+    failures = fleet.failures(scheduled)
     if summary is not None and summary.get("outcome") not in ("completed", "stopped"):
         failures.append(f"world: {summary.get('error')}")
     if interrupted:
@@ -193,3 +196,37 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     else:
         code = 0
     return RunResult(code, out_dir, summary, failures)
+
+
+def _follow_world(world: Child, fleet: Fleet, bar: Any, start_robot: Any,
+                  scheduled: set[str]) -> int | None:
+    """Read the world's progress and requests until it exits; returns its exit code."""
+    lines: queue.SimpleQueue = queue.SimpleQueue()
+    threading.Thread(target=_pump_lines, args=(world.process.stdout, lines),
+                     daemon=True).start()
+    while True:
+        try:
+            line = lines.get(timeout=0.5)
+        except queue.Empty:
+            line = b""
+        if line is None:
+            break
+        if line:
+            try:
+                message = json.loads(line)
+            except ValueError:
+                message = {}
+            if "tick" in message:
+                bar.n = int(message["tick"])
+                bar.refresh()
+            if message.get("request") == "start":
+                start_robot(int(message["robot"]))
+        crashed = [c for c in fleet.children[1:] if c.process.poll() not in (None, 0)
+                   and not (c.name in scheduled and c.process.returncode == -signal.SIGKILL)
+                   and c.name.startswith("robot") and c is fleet.latest(c.name)]
+        if crashed:
+            break  # a robot crashed unscheduled: the world notices too, but stop now
+    try:
+        return world.process.wait(timeout=ROBOT_EXIT_GRACE_S + STOP_GRACE_S)
+    except subprocess.TimeoutExpired:
+        return None

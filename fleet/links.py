@@ -9,7 +9,10 @@ sent but never received.
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Protocol
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from fleet.faults import FaultyLink
 
 COUNTERS = ("sent", "received", "invalid", "late")
 
@@ -22,10 +25,11 @@ class LinkCounters:
             lambda: dict.fromkeys(COUNTERS, 0))
 
     def add(self, link: str, counter: str, n: int = 1) -> None:
-        self._counts[link][counter] += n
+        counts = self._counts[link]
+        counts[counter] = counts.get(counter, 0) + n
 
     def get(self, link: str, counter: str) -> int:
-        return self._counts[link][counter] if link in self._counts else 0
+        return self._counts[link].get(counter, 0) if link in self._counts else 0
 
     def as_dict(self) -> dict[str, dict[str, int]]:
         return {link: dict(c) for link, c in sorted(self._counts.items())}
@@ -49,13 +53,36 @@ class Publisher(Protocol):
 
 
 class OutLink:
-    """The sending end of one named link: publishes and counts."""
+    """The sending end of one named link: data items go through the link's faults (if any)
+    and leave inside the envelope that the sender publishes every tick.
 
-    def __init__(self, name: str, publisher: Publisher, counters: LinkCounters) -> None:
+    Faults act on the data only, never on the envelope: in lockstep the envelope is what lets
+    a tick end, so a lossy link neither stalls the run nor waits on a wall-clock timeout.
+    """
+
+    def __init__(self, name: str, publisher: Publisher, counters: LinkCounters,
+                 fault: FaultyLink | None = None) -> None:
         self.name = name
         self._publisher = publisher
         self._counters = counters
+        self.fault = fault
 
-    def send(self, payload: bytes) -> None:
-        self._publisher.put(payload)
+    def send(self, item: Any, now: float, envelope: Callable[[tuple[Any, ...]], bytes]) -> None:
+        """Offer `item` (None: nothing new) at time `now`, publish what is due now."""
+        if item is not None:
+            self._counters.add(self.name, "sent")
+        if self.fault is None:
+            due: tuple[Any, ...] = () if item is None else (item,)
+        else:
+            if item is not None:
+                self.fault.offer(item, now)
+            due = tuple(self.fault.due(now))
+        self._publisher.put(envelope(due))
+
+    def send_unfaulted(self, payload: bytes) -> None:
+        """Publish a ready envelope past the faults (a robot's own emergency stop)."""
         self._counters.add(self.name, "sent")
+        self._publisher.put(payload)
+
+    def fault_stats(self) -> dict[str, int]:
+        return {} if self.fault is None else self.fault.stats()

@@ -20,6 +20,8 @@ import yaml
 
 from fleet.config import ScenarioConfig
 
+STATES_HEADER = ["t", "robot", "x", "y", "theta", "v", "w"]
+ERRORS_HEADER = ["t", "leader", "follower", "x_err", "y_err", "E", "ellipse"]
 SETTLE_THRESHOLD = 0.05  # m: the summary's "time E first stays below" level
 LATE_WINDOW_START = 20.0  # s: the summary's "largest E after" instant
 
@@ -73,6 +75,7 @@ class RunRecorder:
 
     out_dir: Path
     config: ScenarioConfig
+    append: bool = False  # a resumed world continues the CSVs it finds
     pairs: list[PairStats] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -82,16 +85,34 @@ class RunRecorder:
 
     def open(self) -> RunRecorder:
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        (self.out_dir / "config.yaml").write_text(
-            yaml.safe_dump(self.config.to_mapping(), sort_keys=False))
-        self._states_file = open(self.out_dir / "states.csv", "w", newline="")
-        self._errors_file = open(self.out_dir / "errors.csv", "w", newline="")
+        resuming = self.append and (self.out_dir / "errors.csv").exists()
+        if resuming:
+            last = last_recorded_tick(self.out_dir, self.config)
+            t_last = None if last is None else last[0] * self.config.dt
+            _truncate_after(self.out_dir / "states.csv", STATES_HEADER, t_last)
+            _truncate_after(self.out_dir / "errors.csv", ERRORS_HEADER, t_last)
+            self._replay_errors()
+        else:
+            (self.out_dir / "config.yaml").write_text(
+                yaml.safe_dump(self.config.to_mapping(), sort_keys=False))
+        mode = "a" if resuming else "w"
+        self._states_file = open(self.out_dir / "states.csv", mode, newline="")
+        self._errors_file = open(self.out_dir / "errors.csv", mode, newline="")
         self._files = [self._states_file, self._errors_file]
         self._states = csv.writer(self._states_file)
         self._errors = csv.writer(self._errors_file)
-        self._states.writerow(["t", "robot", "x", "y", "theta", "v", "w"])
-        self._errors.writerow(["t", "leader", "follower", "x_err", "y_err", "E", "ellipse"])
+        if not resuming:
+            self._states.writerow(STATES_HEADER)
+            self._errors.writerow(ERRORS_HEADER)
         return self
+
+    def _replay_errors(self) -> None:
+        """Feed the recorded errors back into the summary statistics (a resumed run)."""
+        by_follower = {p.follower: p for p in self.pairs}
+        for row in _complete_rows(self.out_dir / "errors.csv", len(ERRORS_HEADER)):
+            pair = by_follower.get(int(row[2]))
+            if pair is not None:
+                pair.update(float(row[0]), float(row[5]), float(row[6]))
 
     def __enter__(self) -> RunRecorder:
         return self.open()
@@ -136,3 +157,46 @@ class RunRecorder:
         for f in self._files:
             f.close()
         self._files = []
+
+
+def _complete_rows(path: Path, width: int) -> list[list[str]]:
+    """The data rows of a CSV that a crash may have cut: a last line without its newline,
+    or with missing fields, is not a row."""
+    text = path.read_text()
+    lines = text.split("\n")
+    if not text.endswith("\n"):
+        lines = lines[:-1]
+    rows = [r for r in csv.reader(line for line in lines[1:] if line)]
+    return [r for r in rows if len(r) == width]
+
+
+def _truncate_after(path: Path, header: list[str], t_last: float | None) -> None:
+    """Keep the header and the rows up to t_last: what a resumed world continues from."""
+    rows = [] if t_last is None else [
+        r for r in _complete_rows(path, len(header)) if float(r[0]) <= t_last + 1e-9]
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        writer.writerows(rows)
+    os.replace(tmp, path)
+
+
+def last_recorded_tick(out_dir: Path, config: ScenarioConfig
+                       ) -> tuple[int, np.ndarray, dict[int, tuple[float, float]]] | None:
+    """The last tick whose every robot row made it to states.csv: (k, poses, applied)."""
+    path = Path(out_dir) / "states.csv"
+    if not path.exists():
+        return None
+    n = len(config.robots)
+    by_t: dict[float, dict[int, list[str]]] = {}
+    for row in _complete_rows(path, len(STATES_HEADER)):
+        by_t.setdefault(float(row[0]), {})[int(row[1])] = row
+    complete = [t for t, rows in by_t.items() if len(rows) == n]
+    if not complete:
+        return None
+    t = max(complete)
+    rows = by_t[t]
+    poses = np.array([[float(rows[r.id][i]) for i in (2, 3, 4)] for r in config.robots])
+    applied = {r.id: (float(rows[r.id][5]), float(rows[r.id][6])) for r in config.robots}
+    return int(round(t / config.dt)), poses, applied

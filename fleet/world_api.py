@@ -35,6 +35,10 @@ class WorldBackend(ABC):
         """Ground-truth poses (N, 3) if the world knows them (a simulator does)."""
         return None
 
+    def restore(self, poses: np.ndarray) -> None:
+        """Resume from recorded poses after a world restart; a world that cannot says so."""
+        raise NotImplementedError(f"{type(self).__name__} cannot resume from a recording")
+
     def saturations(self) -> Mapping[int, int]:
         """How many commands of each robot the physical limit cut, so far."""
         return {}

@@ -1,10 +1,16 @@
 """The world process: the protocol shell around any `WorldBackend`.
 
 It publishes every robot's reading each tick, collects the commands, steps the backend and
-records the run. Two clocks: `lockstep` (tick k ends when every robot's command for tick k
-is in, bounded by a counted timeout; the same seed gives the same run, number for number)
+records the run. Two clocks: `lockstep` (tick k ends when every live robot's answer to tick
+k is in, bounded by a counted timeout; the same seed gives the same run, number for number)
 and `realtime` (ticks at the wall-clock period dt; commands apply when they arrive, late or
 missing ones are counted).
+
+Faults act on the data inside the messages (`fleet.links.OutLink`), never on the envelope
+that ends a tick. Scheduled process faults: a robot kills itself at its tick (the world then
+drops it from the barrier and keeps its last pose), the world asks its launcher to restart
+it at `restart_at`; the world kills itself at its `kill_at`, and `--resume` continues the
+recorded run.
 """
 
 from __future__ import annotations
@@ -13,10 +19,11 @@ import contextlib
 import json
 import logging
 import math
+import os
 import queue
 import signal
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -26,20 +33,24 @@ import zenoh
 
 from fleet.config import ScenarioConfig
 from fleet.contract import (
+    Command,
     CommandMsg,
     ControlMsg,
     Keys,
     MessageError,
+    Reading,
     SensorMsg,
     command_link,
     decode_command,
     decode_stats,
     encode_control,
     encode_sensor,
+    newest,
     sensor_link,
 )
+from fleet.faults import SensorFaults, fault_event
 from fleet.links import LinkCounters, OutLink, merge_link_counts
-from fleet.recorder import RunRecorder
+from fleet.recorder import RunRecorder, last_recorded_tick
 from fleet.world_api import WorldBackend
 from fleet.zenoh_conf import SessionOptions, make_config
 from robots.control import ellipse_value
@@ -48,6 +59,7 @@ from sim_world.kinematics import formation_errors_truth
 log = logging.getLogger("fleet.world")
 
 STATS_TIMEOUT_S = 2.0  # how long the world waits for the robots' counters at the end
+EPS_T = 1e-9  # s: scheduled instants compare on the tick grid, not bit for bit
 
 
 class RunStopped(Exception):
@@ -55,7 +67,7 @@ class RunStopped(Exception):
 
 
 class RobotLost(Exception):
-    """A configured robot's liveliness token vanished mid-run."""
+    """A configured robot's liveliness token vanished mid-run, unscheduled."""
 
 
 @dataclass
@@ -65,6 +77,9 @@ class WorldStats:
     missing_commands: dict[int, int] = field(default_factory=dict)
     last_command_tick: dict[int, int] = field(default_factory=dict)
     last_error: dict[int, str] = field(default_factory=dict)
+
+    def bump(self, table: dict[int, int], robot: int) -> None:
+        table[robot] = table.get(robot, 0) + 1
 
 
 def install_stop_handlers(inbox: queue.SimpleQueue) -> None:
@@ -81,26 +96,36 @@ class WorldNode:
     """One world process's state; `run()` drives it start to end."""
 
     def __init__(self, config: ScenarioConfig, backend: WorldBackend, keys: Keys,
-                 out_dir: Path, progress: TextIO | None) -> None:
+                 out_dir: Path, progress: TextIO | None, resume: bool = False) -> None:
         self.config = config
         self.backend = backend
         self.keys = keys
         self.out_dir = out_dir
         self.progress = progress
+        self.resume = resume
         self.robot_ids = backend.robot_ids
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.counters = LinkCounters()
         self.stats = WorldStats()
         self.alive: set[int] = set()
         self.matched: set[int] = set()
+        self.active: set[int] = set(self.robot_ids)  # robots in the lockstep barrier
         self.robot_stats: dict[int, dict[str, dict[str, int]]] = {}
         self.robot_errors: dict[int, str] = {}
-        self.events: list[dict[str, Any]] = []
         self.running = False
         self.tick = 0
+        self.first_tick = 0
+        self.held = {r: Command(-1, -math.inf, 0.0, 0.0) for r in self.robot_ids}
         self._followers = np.arange(1, len(config.robots))  # indices into the pose array
         self._leaders = self._followers - 1
         self._d = np.array([r.d for r in config.robots[1:]])
+        plan = config.faults
+        self.sensor_faults: dict[int, SensorFaults | None] = {
+            r: plan.build_sensor(r, config.seed) for r in self.robot_ids[1:]}
+        self.robot_faults = [f for f in plan.processes if f.robot_id is not None]
+        self.world_faults = [f for f in plan.processes if f.target == "world"]
+        self.restarts_requested: set[tuple[int, float]] = set()
+        self._events_file: TextIO | None = None
 
     # --- inbox ---------------------------------------------------------------------------
 
@@ -120,7 +145,7 @@ class WorldNode:
 
     def _handle(self, item: tuple[str, str, bytes], pending: dict[int, CommandMsg] | None
                 ) -> None:
-        """Apply one inbox item to the state; commands for the open tick go to `pending`."""
+        """Apply one inbox item to the state; answers to the open tick go to `pending`."""
         kind, key, payload = item
         if kind == "stop":
             raise RunStopped(key)
@@ -153,16 +178,16 @@ class WorldNode:
             log.warning("dropped invalid command: %s", exc)
             return
         link = command_link(robot)
-        self.counters.add(link, "received")
+        self.counters.add(link, "received", len(msg.commands))
         self.stats.last_command_tick[robot] = msg.tick
         if pending is None or msg.tick < self.tick:
             self.counters.add(link, "late")
-            self.stats.late_commands[robot] = self.stats.late_commands.get(robot, 0) + 1
+            self.stats.bump(self.stats.late_commands, robot)
         elif msg.tick == self.tick or self.config.clock == "realtime":
             pending[robot] = msg
         else:
             self.counters.add(link, "invalid")
-            self.stats.last_error[robot] = f"{key}: command for future tick {msg.tick}"
+            self.stats.last_error[robot] = f"{key}: answer to future tick {msg.tick}"
 
     def _handle_liveliness(self, kind: str, key: str) -> None:
         try:
@@ -170,15 +195,23 @@ class WorldNode:
         except MessageError:
             return
         t = self.tick * self.config.dt
-        self.events.append({"t": t, "kind": f"robot_{kind}", "robot": robot,
-                            "wall": time.time()})
+        self.event(t, f"robot_{kind}", f"robot:{robot}")
         log.info("robot %d %s at t=%.3f s", robot, kind, t)
         if kind == "joined":
             self.alive.add(robot)
+            return
+        self.alive.discard(robot)
+        self.matched.discard(robot)
+        if not self.running or robot not in self.robot_ids:
+            return
+        if any(f.robot_id == robot and f.kill_at - EPS_T <= t < f.down_until
+               for f in self.robot_faults):
+            self.active.discard(robot)
+            # A dead robot stands where it died: its wheels get no more commands.
+            self.held[robot] = Command(self.tick, t, 0.0, 0.0)
+            self.event(t, "robot_killed", f"robot:{robot}")
         else:
-            self.alive.discard(robot)
-            if self.running and robot in self.robot_ids:
-                raise RobotLost(f"robot {robot} left at t={t:.3f} s (tick {self.tick})")
+            raise RobotLost(f"robot {robot} left at t={t:.3f} s (tick {self.tick})")
 
     def _wait(self, until: Callable[[], bool], timeout: float,
               pending: dict[int, CommandMsg] | None = None) -> bool:
@@ -195,11 +228,44 @@ class WorldNode:
             self._handle(item, pending)
         return True
 
+    # --- events and the launcher -----------------------------------------------------------
+
+    def event(self, t: float, kind: str, target: str, **params: Any) -> None:
+        """Append one event to events.jsonl at once: it must survive a crash."""
+        if self._events_file is None:
+            return
+        record = fault_event(round(t, 9), kind, target, **params)
+        record["wall"] = round(time.time(), 6)
+        self._events_file.write(json.dumps(record) + "\n")
+        self._events_file.flush()
+
+    def _tell_launcher(self, message: dict[str, Any]) -> None:
+        if self.progress is not None:
+            self.progress.write(json.dumps(message) + "\n")
+            self.progress.flush()
+
+    def _record_planned_faults(self) -> None:
+        plan = self.config.faults
+        for pattern, spec in plan.links:
+            params = {k: v for k, v in vars(spec).items() if v not in (0, 0.0, (), None)}
+            self.event(0.0, "link_faults", pattern, **params)
+            for t_start, t_end in spec.partitions:
+                self.event(t_start, "partition", pattern, t_end=t_end)
+        for robot, spec in plan.sensors:
+            params = {k: v for k, v in vars(spec).items() if v not in (0, 0.0, (), None)}
+            self.event(0.0, "sensor_faults", f"robot:{robot}", **params)
+        for fault in plan.processes:
+            self.event(fault.kill_at, "process_fault", fault.target,
+                       kill_at=fault.kill_at, restart_at=fault.restart_at)
+
     # --- the run -------------------------------------------------------------------------
 
     def run(self, session: zenoh.Session, startup_timeout: float) -> dict[str, Any]:
+        self.out_dir.mkdir(parents=True, exist_ok=True)
         with contextlib.ExitStack() as stack:
             enter = stack.enter_context
+            self._events_file = enter(open(self.out_dir / "events.jsonl",
+                                           "a" if self.resume else "w"))
             enter(session.declare_subscriber(self.keys.all_commands(), self._push("cmd")))
             enter(session.declare_subscriber(self.keys.all_stats(), self._push("stats")))
             enter(session.liveliness().declare_subscriber(
@@ -210,9 +276,16 @@ class WorldNode:
                 enter(pub.declare_matching_listener(self._match_callback(robot)))
                 if pub.matching_status.matching:
                     self.matched.add(robot)
-                sensors[robot] = OutLink(sensor_link(robot), pub, self.counters)
+                name = sensor_link(robot)
+                sensors[robot] = OutLink(name, pub, self.counters,
+                                         self.config.faults.build_link(name, self.config.seed))
             control = enter(session.declare_publisher(self.keys.control()))
             enter(session.liveliness().declare_token(self.keys.alive_world()))
+            recorder = enter(RunRecorder(self.out_dir, self.config, append=self.resume))
+            if self.resume:
+                self._resume_from(recorder)
+            else:
+                self._record_planned_faults()
             everyone = set(self.robot_ids)
             log.info("waiting for robots %s", sorted(everyone))
             t0 = time.monotonic()
@@ -223,109 +296,164 @@ class WorldNode:
                     f"missing {sorted(everyone - self.alive)}, "
                     f"not subscribed {sorted(everyone - self.matched)}")
             startup = time.monotonic() - t0
-            log.info("all robots alive after %.3f s: starting the %s clock", startup,
-                     self.config.clock)
-            with RunRecorder(self.out_dir, self.config) as recorder:
-                self.recorder = recorder
-                t_sim = time.monotonic()
-                outcome = "completed"
-                error: str | None = None
-                try:
-                    self.running = True
-                    if self.config.clock == "lockstep":
-                        self._run_lockstep(sensors, recorder)
-                    else:
-                        self._run_realtime(sensors, recorder)
-                except RunStopped as exc:
-                    outcome, error = "stopped", f"stopped by {exc}"
-                except RobotLost as exc:
-                    outcome, error = "robot_lost", str(exc)
-                finally:
-                    self.running = False
-                    sim_wall = time.monotonic() - t_sim
-                # Ask the robots for their counters; those still alive answer at once.
-                reporting = everyone & self.alive  # those alive now answer at once
-                control.put(encode_control(ControlMsg("end", self.tick)))
-                with contextlib.suppress(RunStopped, RobotLost):
-                    self._wait(lambda: set(self.robot_stats) >= reporting, STATS_TIMEOUT_S)
-                summary = self._summary(outcome, error, startup, sim_wall)
-                recorder.write_summary(summary)
-                self._write_events()
-                return summary
+            log.info("all robots alive after %.3f s: starting the %s clock at tick %d", startup,
+                     self.config.clock, self.first_tick)
+            t_sim = time.monotonic()
+            outcome, error = "completed", None
+            try:
+                self.running = True
+                if self.config.clock == "lockstep":
+                    self._run_lockstep(sensors, recorder, startup_timeout)
+                else:
+                    self._run_realtime(sensors, recorder)
+            except RunStopped as exc:
+                outcome, error = "stopped", f"stopped by {exc}"
+            except RobotLost as exc:
+                outcome, error = "robot_lost", str(exc)
+            finally:
+                self.running = False
+                sim_wall = time.monotonic() - t_sim
+            reporting = everyone & self.alive  # those alive now answer at once
+            control.put(encode_control(ControlMsg("end", self.tick)))
+            with contextlib.suppress(RunStopped, RobotLost):
+                self._wait(lambda: set(self.robot_stats) >= reporting, STATS_TIMEOUT_S)
+            summary = self._summary(outcome, error, startup, sim_wall, sensors)
+            recorder.write_summary(summary)
+            return summary
 
-    def _run_lockstep(self, sensors: dict[int, OutLink], recorder: RunRecorder) -> None:
-        held = {r: (0.0, 0.0) for r in self.robot_ids}
-        everyone = set(self.robot_ids)
+    def _resume_from(self, recorder: RunRecorder) -> None:
+        """Continue a recorded run: the next tick's poses from the last recorded ones."""
+        last = last_recorded_tick(self.out_dir, self.config)
+        if last is None:
+            return
+        k, poses, applied = last
+        self.backend.restore(poses)
+        self.backend.actuate({r: applied[r] for r in self.robot_ids}, self.config.dt)
+        self.held = {r: Command(k, k * self.config.dt, *applied[r]) for r in self.robot_ids}
+        self.first_tick = k + 1
+        self.tick = k + 1
+        self.event(self.first_tick * self.config.dt, "world_resumed", "world",
+                   tick=self.first_tick)
+
+    def _process_faults_at(self, t: float, startup_timeout: float) -> None:
+        """Scheduled world kill and robot restarts that fall on this tick."""
+        for fault in self.world_faults:
+            if fault.kill_at - EPS_T <= t < fault.kill_at + self.config.dt - EPS_T \
+                    and not self.resume:
+                self.event(t, "world_killed", "world", downtime_s=fault.down_until - t)
+                log.warning("scheduled world kill at t=%.3f s", t)
+                logging.shutdown()
+                os.kill(os.getpid(), signal.SIGKILL)
+        for fault in self.robot_faults:
+            robot = fault.robot_id
+            key = (robot, fault.down_until)
+            if fault.restart_at is None or key in self.restarts_requested \
+                    or t < fault.restart_at - EPS_T:
+                continue
+            self.restarts_requested.add(key)
+            if robot in self.active:
+                continue
+            self._tell_launcher({"request": "start", "robot": robot, "t": t})
+            self.event(t, "robot_restart_requested", f"robot:{robot}")
+            if not self._wait(lambda r=robot: r in self.alive and r in self.matched,
+                              startup_timeout):
+                raise RobotLost(f"robot {robot} did not come back by t={t:.3f} s")
+            self.active.add(robot)
+            self.event(t, "robot_restarted", f"robot:{robot}")
+
+    def _run_lockstep(self, sensors: dict[int, OutLink], recorder: RunRecorder,
+                      startup_timeout: float) -> None:
         pending: dict[int, CommandMsg] = {}
-        for k in range(self.config.n_ticks):
+        for k in range(self.first_tick, self.config.n_ticks):
             self.tick = k
             t = k * self.config.dt
+            self._process_faults_at(t, startup_timeout)
             self._publish_sensors(sensors, k, t)
             pending.clear()
-            if not self._wait(lambda: pending.keys() >= everyone, self.config.tick_timeout,
+            # `active` shrinks when a robot dies mid-tick: the tick ends without it.
+            if not self._wait(lambda: pending.keys() >= self.active, self.config.tick_timeout,
                               pending):
-                for robot in everyone - set(pending):
-                    self.stats.tick_timeouts[robot] = self.stats.tick_timeouts.get(robot, 0) + 1
-                log.warning("tick %d: no command from %s within %g s", k,
-                            sorted(everyone - set(pending)), self.config.tick_timeout)
-            self._step(pending, held, t, recorder)
+                for robot in self.active - pending.keys():
+                    self.stats.bump(self.stats.tick_timeouts, robot)
+                log.warning("tick %d: no answer from %s within %g s", k,
+                            sorted(self.active - pending.keys()), self.config.tick_timeout)
+            self._step(pending, t, recorder)
 
     def _run_realtime(self, sensors: dict[int, OutLink], recorder: RunRecorder) -> None:
-        held = {r: (0.0, 0.0) for r in self.robot_ids}
         dt = self.config.dt
-        start = time.monotonic()
+        start = time.monotonic() - self.first_tick * dt
         pending: dict[int, CommandMsg] = {}
-        for k in range(self.config.n_ticks):
+        for k in range(self.first_tick, self.config.n_ticks):
             self.tick = k
             t = k * dt
+            self._process_faults_at(t, 0.0)
             self._publish_sensors(sensors, k, t)
-            # Commands answering tick k arrive during the period; whatever is in by the
-            # next tick boundary applies over it.
+            # Answers to tick k arrive during the period; whatever is in by the next tick
+            # boundary applies over it.
             self._wait(lambda: False, max(0.0, start + (k + 1) * dt - time.monotonic()),
                        pending)
             for robot in self.robot_ids:
                 msg = pending.get(robot)
                 if msg is None or msg.tick < k:
-                    self.stats.missing_commands[robot] = (
-                        self.stats.missing_commands.get(robot, 0) + 1)
-            self._step(pending, held, t, recorder)
+                    self.stats.bump(self.stats.missing_commands, robot)
+            self._step(pending, t, recorder)
 
     def _publish_sensors(self, sensors: dict[int, OutLink], k: int, t: float) -> None:
+        """One envelope per robot. Faults run on the tick clock t: simulated time in
+        lockstep, and in realtime the ticks follow the wall clock."""
         readings = self.backend.sense(k, t)
         for robot in self.robot_ids:
-            sensors[robot].send(encode_sensor(SensorMsg(k, t, readings.get(robot))))
+            reading = self._sensor_faults(robot, readings.get(robot), t)
+            lead_expected = robot - 1 in self.active
+            sensors[robot].send(reading, t, lambda due, expected=lead_expected: encode_sensor(
+                SensorMsg(k, t, due, expected)))
 
-    def _step(self, pending: dict[int, CommandMsg], held: dict[int, tuple[float, float]],
-              t: float, recorder: RunRecorder) -> None:
+    def _sensor_faults(self, robot: int, reading: Reading | None, t: float) -> Reading | None:
+        faults = self.sensor_faults.get(robot)
+        if faults is None or reading is None:
+            return reading
+        out = faults.apply((reading.l, reading.psi, reading.beta), t)
+        if out is None:
+            return None
+        return Reading(reading.tick, reading.t, max(0.0, out[0]), out[1], out[2])
+
+    def _step(self, pending: dict[int, CommandMsg], t: float, recorder: RunRecorder) -> None:
         ellipses: dict[int, float] = {}
-        for robot in self.robot_ids:
-            if robot in pending:
-                msg = pending[robot]
-                held[robot] = (msg.v, msg.w)
+        for robot, msg in pending.items():
+            fresh = newest(msg.commands)
+            if fresh is not None and fresh.t >= self.held[robot].t:
+                self.held[robot] = fresh
+            if msg.sent is not None:
                 spec = self.config.robot(robot)
-                ellipses[robot] = ellipse_value(msg.v, msg.w, spec.a, spec.b)
+                ellipses[robot] = ellipse_value(msg.sent[0], msg.sent[1], spec.a, spec.b)
         poses = self.backend.truth()
-        applied = self.backend.actuate(dict(held), self.config.dt)
+        applied = self.backend.actuate({r: (c.v, c.w) for r, c in self.held.items()},
+                                       self.config.dt)
         if poses is not None:
             errors = formation_errors_truth(poses, self._leaders, self._followers, self._d)
             recorder.record_tick(t, poses, applied, errors,
                                  {r: ellipses.get(r, math.nan) for r in self.robot_ids})
-        if self.progress is not None and (self.tick % 50 == 0
-                                          or self.tick == self.config.n_ticks - 1):
-            self.progress.write(json.dumps({"tick": self.tick + 1,
-                                            "ticks": self.config.n_ticks}) + "\n")
-            self.progress.flush()
+        if self.tick % 50 == 0 or self.tick == self.config.n_ticks - 1:
+            self._tell_launcher({"tick": self.tick + 1, "ticks": self.config.n_ticks})
 
-    def _summary(self, outcome: str, error: str | None, startup: float, sim_wall: float
-                 ) -> dict[str, Any]:
+    def _summary(self, outcome: str, error: str | None, startup: float, sim_wall: float,
+                 sensors: dict[int, OutLink]) -> dict[str, Any]:
+        for out in sensors.values():
+            for name, n in out.fault_stats().items():
+                if name not in ("offered", "delivered"):
+                    self.counters.add(out.name, f"fault_{name}", n)
         robot_sides = [self.robot_stats[r] for r in sorted(self.robot_stats)]
+        links = merge_link_counts(self.counters.as_dict(), *robot_sides)
+        sensor_stats = {str(r): f.stats() for r, f in self.sensor_faults.items() if f}
         return {
             "outcome": outcome,
             "error": error,
             "ticks_completed": self.tick + 1 if outcome == "completed" else self.tick,
             "ticks_planned": self.config.n_ticks,
+            "resumed_at_tick": self.first_tick if self.resume else None,
             "wall_time_s": {"startup": round(startup, 4), "simulation": round(sim_wall, 4)},
-            "links": merge_link_counts(self.counters.as_dict(), *robot_sides),
+            "links": links,
+            "messages_dropped": sum(c["dropped"] for c in links.values()),
             "robots_reporting": sorted(self.robot_stats),
             "world": {
                 "saturations": {str(k): v for k, v in self.backend.saturations().items()},
@@ -333,24 +461,21 @@ class WorldNode:
                 "late_commands": {str(k): v for k, v in self.stats.late_commands.items()},
                 "missing_commands": {str(k): v for k, v in self.stats.missing_commands.items()},
                 "last_errors": {str(k): v for k, v in self.stats.last_error.items()},
+                "sensor_faults": sensor_stats,
             },
             "robot_errors": {str(k): v for k, v in self.robot_errors.items() if v},
         }
 
-    def _write_events(self) -> None:
-        with open(self.out_dir / "events.jsonl", "w") as f:
-            for event in self.events:
-                f.write(json.dumps(event) + "\n")
-
 
 def main(config: ScenarioConfig, *, run_id: str, out_dir: Path, options: SessionOptions,
          backend: WorldBackend | None = None, progress: TextIO | None = None,
-         startup_timeout: float = 60.0, handle_signals: bool = True) -> dict[str, Any]:
+         startup_timeout: float = 60.0, handle_signals: bool = True,
+         resume: bool = False) -> dict[str, Any]:
     """Run the world of one scenario to its end; returns the summary written."""
     if backend is None:
         from sim_world.backend import SimWorld
         backend = SimWorld(config)
-    node = WorldNode(config, backend, Keys(run_id), Path(out_dir), progress)
+    node = WorldNode(config, backend, Keys(run_id), Path(out_dir), progress, resume)
     if handle_signals:
         install_stop_handlers(node.inbox)
     try:
@@ -358,10 +483,3 @@ def main(config: ScenarioConfig, *, run_id: str, out_dir: Path, options: Session
             return node.run(session, startup_timeout)
     finally:
         backend.close()
-
-
-def iter_progress(stream: TextIO) -> Iterator[dict[str, int]]:
-    """Parse the world's progress lines (one JSON object per line)."""
-    for line in stream:
-        with contextlib.suppress(ValueError):
-            yield json.loads(line)

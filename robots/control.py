@@ -102,19 +102,26 @@ def create_linear_controller(k1: float, k2: float, d_j: float) -> Controller:
     return controller
 
 
-CONTROLLERS = ("paper", "sign", "linear")
+CONTROLLERS = ("paper", "sign", "linear", "l-psi")
 
 
 def create_controller(
-    kind: str, a_j: float, b_j: float, d_j: float, k1: float = 1.0, k2: float = 1.0
+    kind: str, a_j: float, b_j: float, d_j: float, k1: float = 1.0, k2: float = 1.0,
+    offset: float | None = None,
 ) -> Controller:
-    """The controller named `kind`: 'paper' (24)-(25), 'sign' (16)-(17), 'linear' (11)-(12)."""
+    """The controller named `kind`: 'paper' (24)-(25), 'sign' (16)-(17), 'linear' (11)-(12),
+    'l-psi' (Das et al.'s separation-bearing baseline, `create_lpsi_controller`).
+
+    `offset` is used by 'l-psi' only (None: its default, LPSI_DEFAULT_OFFSET_RATIO * d_j).
+    """
     if kind == "paper":
         return create_paper_controller(a_j, b_j, d_j)
     if kind == "sign":
         return create_sign_controller(a_j, b_j, d_j)
     if kind == "linear":
         return create_linear_controller(k1, k2, d_j)
+    if kind == "l-psi":
+        return create_lpsi_controller(d_j, k1, k2, offset)
     raise ValueError(f"unknown controller {kind!r}; expected one of {', '.join(CONTROLLERS)}")
 
 
@@ -160,3 +167,79 @@ def wheel_constraint(wheel_speed_limit: float, track: float) -> tuple[float, flo
             f"wheel constraint: V and L must be > 0, got V={wheel_speed_limit!r}, L={track!r}"
         )
     return wheel_speed_limit / math.sqrt(2.0), math.sqrt(2.0) * wheel_speed_limit / track
+
+
+# --- baseline: the separation-bearing (l-psi) controller of ref. [10] ----------------------
+
+# The off-axis point must sit strictly between the follower's centre and its virtual point
+# O_j; a fifth of the separation keeps it well clear of both ends.
+LPSI_DEFAULT_OFFSET_RATIO = 0.2
+
+
+def create_lpsi_controller(
+    d_j: float, k1: float = 1.0, k2: float = 1.0, offset: float | None = None
+) -> Controller:
+    """Separation-bearing control (SBC) of Das, Fierro, Kumar et al., ref. [10] of the paper
+    ("A vision-based formation control framework", IEEE T-RA 18(5), 2002, Sec. III-A), as a
+    baseline. It is not bounded by the ellipse (3): the world saturates it.
+
+    Das et al. regulate the separation l and bearing psi of the follower's off-axis point
+    P_j, at distance `offset` (their d) ahead of its axle, measured in the *leader's* frame
+    (psi from the leader's heading, gamma = theta_i + psi - theta_j). Their kinematics are
+
+        dl/dt   = v_j cos(gamma) - v_i cos(psi) + offset w_j sin(gamma)
+        dpsi/dt = (v_i sin(psi) - v_j sin(gamma) + offset w_j cos(gamma) - l w_i) / l
+
+    and their input-output linearising law, which makes dl/dt = k1 (l^d - l) and
+    dpsi/dt = k2 (psi^d - psi), is
+
+        rho = (k1 (l^d - l) + v_i cos(psi)) / cos(gamma)
+        w_j = cos(gamma) / offset * (k2 l (psi^d - psi) - v_i sin(psi) + l w_i + rho sin(gamma))
+        v_j = rho - offset w_j tan(gamma).
+
+    It is implemented in the equivalent form obtained by solving the 2x2 system directly,
+    which has no division by cos(gamma) (the determinant is `offset`, never 0):
+
+        A = k1 (l^d - l) + v_i cos(psi),   B = k2 l (psi^d - psi) - v_i sin(psi) + l w_i
+        v_j = A cos(gamma) - B sin(gamma),  offset w_j = A sin(gamma) + B cos(gamma).
+
+    The leader's angular velocity w_i does not reach the follower through this interface
+    (only v_i and beta do), so this law takes w_i = 0: feedforward of v_i only. While the
+    leader turns, dpsi/dt = k2 (psi^d - psi) - w_i, so psi lags by about w_i / k2.
+
+    Column targets: P_j sits at l^d = d_j - offset straight behind the leader (psi^d = pi in
+    Das et al.'s convention), which is the paper's psi_ij = 0, l_ij = d_j (x_ij = y_ij = 0)
+    when beta = 0. The inputs (x_ij, y_ij) of (9)-(10) give the leader at
+    (X, Y) = (x_ij + d_j, y_ij) in the follower's frame, hence the vector from P_j to the
+    leader (X - offset, Y) with length l and direction phi in the follower's frame, and
+    gamma = phi + pi, psi = gamma - beta. The bearing error psi^d - psi is wrapped to
+    [-pi, pi) so that the follower turns the short way.
+
+    `offset` defaults to LPSI_DEFAULT_OFFSET_RATIO * d_j; it must satisfy 0 < offset < d_j.
+    """
+    if not (math.isfinite(d_j) and d_j > 0.0):
+        raise ValueError(f"l-psi controller: d_j must be a finite number > 0, got {d_j!r}")
+    if not (k1 > 0.0 and k2 > 0.0):
+        raise ValueError(f"l-psi controller: gains must be > 0, got k1={k1!r}, k2={k2!r}")
+    delta = LPSI_DEFAULT_OFFSET_RATIO * d_j if offset is None else offset
+    if not (math.isfinite(delta) and 0.0 < delta < d_j):
+        raise ValueError(
+            f"l-psi controller: offset must satisfy 0 < offset < d_j={d_j!r}, got {offset!r}"
+        )
+    l_desired = d_j - delta
+
+    def controller(x_ij: float, y_ij: float, v_i: float, beta_ij: float) -> tuple[float, float]:
+        to_leader_x, to_leader_y = x_ij + d_j - delta, y_ij
+        l_ij = math.hypot(to_leader_x, to_leader_y)
+        phi = math.atan2(to_leader_y, to_leader_x)
+        gamma = phi + math.pi
+        psi = gamma - beta_ij
+        psi_error = (math.pi - psi + math.pi) % (2.0 * math.pi) - math.pi  # psi^d = pi
+        big_a = k1 * (l_desired - l_ij) + v_i * math.cos(psi)
+        big_b = k2 * l_ij * psi_error - v_i * math.sin(psi)  # + l w_i, with w_i = 0
+        cos_g, sin_g = math.cos(gamma), math.sin(gamma)
+        v_j = big_a * cos_g - big_b * sin_g
+        w_j = (big_a * sin_g + big_b * cos_g) / delta
+        return v_j, w_j
+
+    return controller

@@ -8,8 +8,10 @@ In lockstep the robot answers tick k with its leader's command of tick k (the ti
 down the column, head first), which keeps the paper's zero-delay assumption. In realtime it
 answers every reading with the latest leader velocity it has.
 
-Safe behaviour: a reading older than `max_reading_age` (wall time) makes the robot command a
-stop; a leader velocity older than `max_leader_age` readings is taken as 0 (leader stopped).
+Safe behaviour (docs/contract.md): the robot holds its last reading up to
+`safety.max_reading_age`, then commands a stop; it uses a stale leader velocity up to
+`safety.max_leader_age`, then assumes the leader stopped (v_i = 0). With no message at all
+for `max_reading_age` of wall time (the world is gone) it commands a stop and says so.
 """
 
 from __future__ import annotations
@@ -17,19 +19,21 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import os
 import queue
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import zenoh
 
-from fleet.config import ScenarioConfig
+from fleet.config import SafetySpec, ScenarioConfig
 from fleet.contract import (
+    Command,
     CommandMsg,
     Keys,
     MessageError,
+    Reading,
     SensorMsg,
     command_link,
     decode_command,
@@ -38,6 +42,7 @@ from fleet.contract import (
     encode_command,
     encode_stats,
     lead_link,
+    newest,
     sensor_link,
 )
 from fleet.links import LinkCounters, OutLink
@@ -48,26 +53,17 @@ from robots.trajectory import create_trajectory
 log = logging.getLogger("fleet.robot")
 
 
-@dataclass(frozen=True)
-class SafetyLimits:
-    """What a robot does when data stops (docs/contract.md)."""
-
-    max_reading_age: float = 0.5  # s of wall time without a reading -> command a stop
-    max_leader_age: int = 50  # readings answered with a stale leader velocity -> assume 0
-
-
 class RobotNode:
     """The state of one robot process; `run()` serves until the run ends or a signal."""
 
-    def __init__(self, config: ScenarioConfig, robot_id: int, keys: Keys,
-                 safety: SafetyLimits) -> None:
+    def __init__(self, config: ScenarioConfig, robot_id: int, keys: Keys) -> None:
         if not 1 <= robot_id <= len(config.robots):
             raise ValueError(f"--id {robot_id}: the scenario has robots 1..{len(config.robots)}")
         self.config = config
         self.spec = config.robot(robot_id)
         self.id = robot_id
         self.keys = keys
-        self.safety = safety
+        self.safety: SafetySpec = config.safety
         self.is_head = robot_id == 1
         self.has_follower = robot_id < len(config.robots)
         self.leader = robot_id - 1
@@ -77,15 +73,19 @@ class RobotNode:
             c = self.spec.controller
             self.controller = create_controller(c.kind, self.spec.a, self.spec.b,
                                                 self.spec.d, c.k1, c.k2)  # type: ignore[arg-type]
+        self.kill_windows = [(f.kill_at, f.down_until) for f in config.faults.processes
+                             if f.robot_id == robot_id]
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.counters = LinkCounters()
         self.sensor_buffer: dict[int, SensorMsg] = {}
-        self.leader_buffer: dict[int, CommandMsg] = {}
-        self.latest_leader: CommandMsg | None = None
-        self.leader_age = 0  # readings answered since the last leader velocity arrived
+        self.lead_ticks: set[int] = set()
+        self.abandoned_ticks: set[int] = set()  # the leader died before its lead came
+        self.reading: Reading | None = None  # newest reading so far
+        self.leader_cmd: Command | None = None  # newest leader velocity so far
         self.last_tick = -1
+        self.last_t = 0.0
         self.last_error = ""
-        self.stopped_for_age = False
+        self.stopped_for_silence = False
         self.done = False
 
     def _push(self, kind: str) -> Callable[[zenoh.Sample], None]:
@@ -98,58 +98,65 @@ class RobotNode:
             self.inbox.put(("matched" if status.matching else "unmatched", name, b""))
         return callback
 
+    def _on_leader_alive(self, sample: zenoh.Sample) -> None:
+        kind = "leader_joined" if sample.kind == zenoh.SampleKind.PUT else "leader_left"
+        self.inbox.put((kind, str(sample.key_expr), b""))
+
     # --- computing -----------------------------------------------------------------------
 
-    def command_for(self, reading_msg: SensorMsg, leader_v: float) -> tuple[float, float]:
-        """The pure step: a reading (and the leader's v_i) in, (v_j, w_j) out."""
+    def command_at(self, tick: int, t: float) -> tuple[float, float]:
+        """The pure step: the newest reading and leader velocity in, (v_j, w_j) out."""
         if self.is_head:
-            return self.trajectory(reading_msg.t)
-        reading = reading_msg.reading
-        if reading is None:
-            return 0.0, 0.0  # no sight of the leader: stand still rather than guess
+            return self.trajectory(t)
+        reading = self.reading
+        if reading is None or t - reading.t > self.safety.max_reading_age + 1e-9:
+            return 0.0, 0.0  # no fresh sight of the leader: stop rather than guess
+        leader = self.leader_cmd
+        if leader is None or t - leader.t > self.safety.max_leader_age + 1e-9:
+            leader_v = 0.0  # stale: assume the leader stopped
+        else:
+            leader_v = leader.v
         x_ij, y_ij = formation_errors(reading.l, reading.psi, self.spec.d)  # type: ignore[arg-type]
         v, w = self.controller(x_ij, y_ij, leader_v, reading.beta)
         if not (math.isfinite(v) and math.isfinite(w)):
-            self.last_error = f"tick {reading_msg.tick}: non-finite command ({v}, {w}); stopping"
+            self.last_error = f"tick {tick}: non-finite command ({v}, {w}); stopping"
             return 0.0, 0.0
         return v, w
 
+    def _answer(self, tick: int, t: float) -> None:
+        v, w = self.command_at(tick, t)
+        self._publish(tick, t, v, w)
+
     def _publish(self, tick: int, t: float, v: float, w: float) -> None:
-        payload = encode_command(CommandMsg(tick, t, v, w))
-        if self.has_follower:
-            self.lead_out.send(payload)  # first down the column: the follower waits on it
-        self.cmd_out.send(payload)
-        self.last_tick = tick
+        command = Command(tick, t, v, w)
+        if self.has_follower:  # first down the column: the follower waits on it
+            self.lead_out.send(command, t, lambda due: encode_command(
+                CommandMsg(tick, t, due)))
+        self.cmd_out.send(command, t, lambda due: encode_command(
+            CommandMsg(tick, t, due, (v, w))))
+        self.last_tick, self.last_t = tick, t
 
-    def _answer(self, msg: SensorMsg, leader: CommandMsg | None) -> None:
-        if leader is None:
-            leader_v = 0.0
-        else:
-            leader_v = leader.v
-        v, w = self.command_for(msg, leader_v)
-        self._publish(msg.tick, msg.t, v, w)
-
-    def _try_lockstep(self, tick: int) -> None:
-        msg = self.sensor_buffer.get(tick)
-        if msg is None:
-            return
-        if not self.is_head:
-            leader = self.leader_buffer.get(tick)
-            if leader is None:
+    def _try_lockstep(self) -> None:
+        """Answer the oldest buffered tick once its leader's lead is in (if expected)."""
+        while self.sensor_buffer:
+            tick = min(self.sensor_buffer)
+            msg = self.sensor_buffer[tick]
+            if (msg.lead_expected and not self.is_head and tick not in self.lead_ticks
+                    and tick not in self.abandoned_ticks):
                 return
-            self._answer(msg, leader)
-        else:
-            self._answer(msg, None)
-        for buffer in (self.sensor_buffer, self.leader_buffer):
-            for old in [k for k in buffer if k <= tick]:
-                del buffer[old]
+            del self.sensor_buffer[tick]
+            self.lead_ticks = {k for k in self.lead_ticks if k > tick}
+            self.abandoned_ticks = {k for k in self.abandoned_ticks if k > tick}
+            self._answer(tick, msg.t)
 
-    def _answer_realtime(self, msg: SensorMsg) -> None:
-        leader = self.latest_leader
-        self.leader_age += 1
-        if leader is not None and self.leader_age > self.safety.max_leader_age:
-            leader = None  # too old: assume the leader stopped
-        self._answer(msg, leader)
+    def _maybe_die(self, t: float) -> None:
+        """A scheduled process fault: this robot SIGKILLs itself at its tick, so the kill
+        falls on the same simulated instant in every run."""
+        for kill_at, down_until in self.kill_windows:
+            if kill_at - 1e-9 <= t < down_until - 1e-9:
+                log.warning("robot %d: scheduled kill at t=%.3f s", self.id, t)
+                logging.shutdown()
+                os.kill(os.getpid(), signal.SIGKILL)
 
     # --- inbox ---------------------------------------------------------------------------
 
@@ -161,6 +168,13 @@ class RobotNode:
             self._handle_sensor(key, payload)
         elif kind == "lead":
             self._handle_lead(key, payload)
+        elif kind in ("leader_joined", "leader_left"):
+            log.info("robot %d: leader %d %s", self.id, self.leader, kind.split("_")[1])
+            if kind == "leader_left" and self.config.clock == "lockstep":
+                # Whatever tick we wait on, the lead will not come: answer with the stale
+                # leader velocity. Later ticks follow the world's `lead_expected`.
+                self.abandoned_ticks |= set(self.sensor_buffer)
+                self._try_lockstep()
         elif kind == "control":
             try:
                 decode_control(key, payload)
@@ -179,15 +193,19 @@ class RobotNode:
             self.last_error = str(exc)
             log.warning("dropped invalid reading: %s", exc)
             return
-        self.counters.add(link, "received")
-        if self.stopped_for_age:
-            log.info("robot %d: readings are back at tick %d", self.id, msg.tick)
-            self.stopped_for_age = False
+        self.counters.add(link, "received", len(msg.readings))
+        if self.stopped_for_silence:
+            log.info("robot %d: the world is back at tick %d", self.id, msg.tick)
+            self.stopped_for_silence = False
+        self._maybe_die(msg.t)
+        fresh = newest(msg.readings)
+        if fresh is not None and (self.reading is None or fresh.t >= self.reading.t):
+            self.reading = fresh
         if self.config.clock == "lockstep":
             self.sensor_buffer[msg.tick] = msg
-            self._try_lockstep(msg.tick)
+            self._try_lockstep()
         else:
-            self._answer_realtime(msg)
+            self._answer(msg.tick, msg.t)
 
     def _handle_lead(self, key: str, payload: bytes) -> None:
         link = lead_link(self.leader, self.id)
@@ -198,41 +216,52 @@ class RobotNode:
             self.last_error = str(exc)
             log.warning("dropped invalid leader velocity: %s", exc)
             return
-        self.counters.add(link, "received")
-        self.latest_leader = msg
-        self.leader_age = 0
+        self.counters.add(link, "received", len(msg.commands))
+        fresh = newest(msg.commands)
+        if fresh is not None and (self.leader_cmd is None or fresh.t >= self.leader_cmd.t):
+            self.leader_cmd = fresh
         if self.config.clock == "lockstep":
-            self.leader_buffer[msg.tick] = msg
-            self._try_lockstep(msg.tick)
+            self.lead_ticks.add(msg.tick)
+            self._try_lockstep()
 
-    def _on_reading_timeout(self) -> None:
-        """No reading for max_reading_age: command a stop, once, and say so."""
-        if self.last_tick >= 0 and not self.stopped_for_age:
-            log.warning("robot %d: no reading for %.3f s: commanding a stop", self.id,
+    def _on_silence(self) -> None:
+        """No message for max_reading_age of wall time: command a stop, once, and say so."""
+        if self.last_tick >= 0 and not self.stopped_for_silence:
+            log.warning("robot %d: no reading for %.3f s (wall): commanding a stop", self.id,
                         self.safety.max_reading_age)
-            self._publish(self.last_tick, math.nan if False else 0.0, 0.0, 0.0)
-            self.stopped_for_age = True
+            # Straight to the wheels, past the link's faults and not to the follower: a
+            # robot's own stop must not change what the fault draws or the follower see.
+            stop = Command(self.last_tick, self.last_t, 0.0, 0.0)
+            self.cmd_out.send_unfaulted(encode_command(
+                CommandMsg(self.last_tick, self.last_t, (stop,), (0.0, 0.0))))
+            self.stopped_for_silence = True
 
     # --- the run -------------------------------------------------------------------------
 
     def run(self, session: zenoh.Session, startup_timeout: float) -> None:
         keys = self.keys
+        seed = self.config.seed
         with contextlib.ExitStack() as stack:
             enter = stack.enter_context
             enter(session.declare_subscriber(keys.sensor(self.id), self._push("sensor")))
             enter(session.declare_subscriber(keys.control(), self._push("control")))
             if not self.is_head:
                 enter(session.declare_subscriber(keys.lead(self.leader), self._push("lead")))
+                enter(session.liveliness().declare_subscriber(
+                    keys.alive_robot(self.leader), self._on_leader_alive))
             wanted = {"cmd"}
             cmd_pub = enter(session.declare_publisher(keys.command(self.id)))
             enter(cmd_pub.declare_matching_listener(self._on_match("cmd")))
-            self.cmd_out = OutLink(command_link(self.id), cmd_pub, self.counters)
+            name = command_link(self.id)
+            self.cmd_out = OutLink(name, cmd_pub, self.counters,
+                                   self.config.faults.build_link(name, seed))
             if self.has_follower:
                 wanted.add("lead")
                 lead_pub = enter(session.declare_publisher(keys.lead(self.id)))
                 enter(lead_pub.declare_matching_listener(self._on_match("lead")))
-                self.lead_out = OutLink(lead_link(self.id, self.id + 1), lead_pub,
-                                        self.counters)
+                name = lead_link(self.id, self.id + 1)
+                self.lead_out = OutLink(name, lead_pub, self.counters,
+                                        self.config.faults.build_link(name, seed))
             self._wait_for_subscribers(wanted, startup_timeout)
             # Alive only once the world and the follower hear us: nothing sent is lost.
             enter(session.liveliness().declare_token(keys.alive_robot(self.id)))
@@ -241,11 +270,19 @@ class RobotNode:
                 try:
                     item = self.inbox.get(timeout=self.safety.max_reading_age)
                 except queue.Empty:
-                    self._on_reading_timeout()
+                    self._on_silence()
                     continue
                 self._handle(*item)
             session.put(keys.stats(self.id),
-                        encode_stats(self.id, self.counters.as_dict(), self.last_error))
+                        encode_stats(self.id, self._counters_with_faults(), self.last_error))
+
+    def _counters_with_faults(self) -> dict[str, dict[str, int]]:
+        outs = [self.cmd_out] + ([self.lead_out] if self.has_follower else [])
+        for out in outs:
+            for name, n in out.fault_stats().items():
+                if name not in ("offered", "delivered"):
+                    self.counters.add(out.name, f"fault_{name}", n)
+        return self.counters.as_dict()
 
     def _wait_for_subscribers(self, wanted: set[str], timeout: float) -> None:
         matched: set[str] = set()
@@ -273,6 +310,8 @@ class RobotNode:
 
 
 def install_stop_handlers(inbox: queue.SimpleQueue) -> None:
+    """SIGINT/SIGTERM put a stop item in the inbox (SimpleQueue.put is signal-safe)."""
+
     def handler(signum: int, _frame: object) -> None:
         inbox.put(("stop", signal.Signals(signum).name, b""))
 
@@ -281,10 +320,9 @@ def install_stop_handlers(inbox: queue.SimpleQueue) -> None:
 
 
 def main(config: ScenarioConfig, robot_id: int, *, run_id: str, options: SessionOptions,
-         safety: SafetyLimits | None = None, startup_timeout: float = 60.0,
-         handle_signals: bool = True) -> None:
+         startup_timeout: float = 60.0, handle_signals: bool = True) -> None:
     """Serve one robot until the world ends the run or a signal stops it."""
-    node = RobotNode(config, robot_id, Keys(run_id), safety or SafetyLimits())
+    node = RobotNode(config, robot_id, Keys(run_id))
     if handle_signals:
         install_stop_handlers(node.inbox)
     with zenoh.open(make_config(options)) as session:

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import zlib
 from collections.abc import Mapping
 
 import numpy as np
 
 from fleet.config import ScenarioConfig
 from fleet.contract import Reading
+from fleet.faults import rng_for
 from fleet.world_api import WorldBackend
 from sim_world.kinematics import (
     noisy_measurements,
@@ -16,11 +16,6 @@ from sim_world.kinematics import (
     saturate_to_ellipse,
     unicycle_step,
 )
-
-
-def stream(seed: int, name: str) -> np.random.Generator:
-    """An independent random stream per (seed, purpose), the same in every process and run."""
-    return np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(name.encode())]))
 
 
 class SimWorld(WorldBackend):
@@ -36,7 +31,7 @@ class SimWorld(WorldBackend):
         self.leaders = self.followers - 1
         self.noise_std = np.array([[r.noise.l, r.noise.psi, r.noise.beta] for r in robots[1:]])
         self.noisy = bool(self.noise_std.any())
-        self.rng = stream(config.seed, "sensor-noise")
+        self.rng = rng_for(config.seed, "sensor-noise")
         self.saturation_counts = np.zeros(len(robots), dtype=int)
 
     def sense(self, tick: int, t: float) -> dict[int, Reading | None]:
@@ -44,8 +39,13 @@ class SimWorld(WorldBackend):
         l_ij, psi, beta = noisy_measurements(self.rng, true, self.noise_std) if self.noisy else true
         readings: dict[int, Reading | None] = {self.robot_ids[0]: None}
         for n, j in enumerate(self.followers):
-            readings[self.robot_ids[j]] = Reading(float(l_ij[n]), float(psi[n]), float(beta[n]))
+            readings[self.robot_ids[j]] = Reading(tick, t, float(l_ij[n]), float(psi[n]),
+                                                  float(beta[n]))
         return readings
+
+    def restore(self, poses: np.ndarray) -> None:
+        """Resume from recorded poses (a restarted world)."""
+        self.poses = np.array(poses, dtype=float)
 
     def actuate(self, commands: Mapping[int, tuple[float, float]], dt: float
                 ) -> dict[int, tuple[float, float]]:

@@ -8,6 +8,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from fleet.contract import (
+    Command,
     CommandMsg,
     Keys,
     MessageError,
@@ -25,21 +26,33 @@ TOPIC = "fleet/test/robot/2/cmd"
 
 
 def test_round_trips() -> None:
-    sensor = SensorMsg(7, 0.07, Reading(1.2, -0.1, 0.3))
+    sensor = SensorMsg(7, 0.07, (Reading(7, 0.07, 1.2, -0.1, 0.3),), True)
     assert decode_sensor(TOPIC, encode_sensor(sensor)) == sensor
-    head = SensorMsg(0, 0.0, None)
+    head = SensorMsg(0, 0.0, (), False)
     assert decode_sensor(TOPIC, encode_sensor(head)) == head
-    cmd = CommandMsg(3, 0.03, 0.5, -0.25)
+    cmd = CommandMsg(3, 0.03, (Command(3, 0.03, 0.5, -0.25), Command(1, 0.01, 0.1, 0.0)),
+                     (0.5, -0.25))
     assert decode_command(TOPIC, encode_command(cmd)) == cmd
+    empty = CommandMsg(4, 0.04, ())
+    assert decode_command(TOPIC, encode_command(empty)) == empty
+
+
+def cmd_body(**changes: object) -> dict:
+    body = {"schema": 1, "tick": 0, "t": 0.0, "commands": [[0, 0.0, 0.1, 0.2]]}
+    body.update(changes)
+    return body
 
 
 @pytest.mark.parametrize(("body", "field"), [
-    ({"schema": 2, "tick": 0, "t": 0.0, "v": 0.0, "w": 0.0}, "schema"),
-    ({"schema": 1, "tick": -1, "t": 0.0, "v": 0.0, "w": 0.0}, "tick"),
-    ({"schema": 1, "tick": 0, "t": 0.0, "v": float("nan"), "w": 0.0}, "v"),
-    ({"schema": 1, "tick": 0, "t": 0.0, "v": 0.0, "w": "fast"}, "w"),
-    ({"schema": 1, "tick": 0, "t": 0.0, "v": 0.0}, "w"),
-    ({"schema": 1, "tick": True, "t": 0.0, "v": 0.0, "w": 0.0}, "tick"),
+    (cmd_body(schema=2), "schema"),
+    (cmd_body(tick=-1), "tick"),
+    (cmd_body(tick=True), "tick"),
+    (cmd_body(commands=[[0, 0.0, float("nan"), 0.0]]), "commands[0][2]"),
+    (cmd_body(commands=[[0, 0.0, 0.0, "fast"]]), "commands[0][3]"),
+    (cmd_body(commands=[[0, 0.0, 0.0]]), "commands[0]"),
+    (cmd_body(commands=None), "commands"),
+    (cmd_body(commands=[[0, 0.0, 0.0, 0.0]] * 65), "commands"),
+    (cmd_body(sent=[1.0]), "sent"),
 ])
 def test_bad_commands_name_the_field(body: dict, field: str) -> None:
     with pytest.raises(MessageError) as info:
@@ -48,11 +61,15 @@ def test_bad_commands_name_the_field(body: dict, field: str) -> None:
 
 
 def test_bad_readings_name_the_field() -> None:
-    body = {"schema": 1, "tick": 0, "t": 0.0, "reading": [1.0, float("inf"), 0.0]}
-    with pytest.raises(MessageError, match=r"reading\[1\]"):
+    body = {"schema": 1, "tick": 0, "t": 0.0, "lead_expected": True,
+            "readings": [[0, 0.0, 1.0, float("inf"), 0.0]]}
+    with pytest.raises(MessageError, match=r"readings\[0\]\[3\]"):
         decode_sensor(TOPIC, msgpack.packb(body))
-    body["reading"] = [-1.0, 0.0, 0.0]
+    body["readings"] = [[0, 0.0, -1.0, 0.0, 0.0]]
     with pytest.raises(MessageError, match="range must be >= 0"):
+        decode_sensor(TOPIC, msgpack.packb(body))
+    body["readings"], body["lead_expected"] = [], 1
+    with pytest.raises(MessageError, match="lead_expected"):
         decode_sensor(TOPIC, msgpack.packb(body))
 
 

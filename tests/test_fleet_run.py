@@ -47,7 +47,11 @@ def test_paper_scenario_converges_inside_the_ellipse(paper_run) -> None:
     assert summary["outcome"] == "completed"
     assert all(n == 0 for n in summary["world"]["saturations"].values())
     assert summary["seed"] == 0 and summary["clock"] == "lockstep"
-    for link, counts in summary["links"].items():
+    links = summary["links"]
+    assert links.pop("sensor/1")["sent"] == 0  # the head sees no leader: only the clock
+    assert sorted(links) == ["cmd/1", "cmd/2", "cmd/3", "lead/1->2", "lead/2->3",
+                             "sensor/2", "sensor/3"]
+    for link, counts in links.items():
         assert counts["sent"] == counts["received"] == 3000, link
     for name in ("fig5_trajectories", "fig6_formation_errors", "fig7_velocities",
                  "fig8_constraint_ellipses"):

@@ -1,0 +1,215 @@
+"""``python -m bench``: run every benchmark, print a table, write JSON.
+
+``--quick`` runs the smallest sizes only, with few ticks (a smoke run, not a measurement).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from bench.fleet_runs import fleet_lockstep_tick, paper_end_to_end, realtime_at_scale
+from bench.floor import fleet_message_sizes, run_floor
+from bench.procs import ROOT
+from bench.world_step import bench_backend_tick, bench_world_step
+
+DEFAULT_JSON = ROOT / "bench" / "results.json"
+
+
+def percentile(values: list[float], q: float) -> float:
+    """The q-th percentile (0..100), linear interpolation between closest ranks."""
+    ordered = sorted(values)
+    if not ordered:
+        return math.nan
+    pos = (len(ordered) - 1) * q / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(ordered) - 1)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
+
+
+def machine() -> dict[str, Any]:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        from importlib.metadata import version
+        zenoh_version = version("eclipse-zenoh")
+    except Exception:
+        zenoh_version = "unknown"
+    import msgpack
+    import numpy
+    return {"nproc": os.cpu_count(), "cpu_model": cpu, "python": platform.python_version(),
+            "zenoh": zenoh_version, "numpy": numpy.__version__,
+            "msgpack": ".".join(map(str, msgpack.version)), "platform": platform.platform()}
+
+
+# --- the parts -----------------------------------------------------------------------------
+
+
+def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: float,
+             work: Path, log: Any) -> list[dict[str, Any]]:
+    """Floor and fleet at each N, interleaved: floor, fleet, floor, fleet, ..."""
+    floors: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
+    fleets: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
+    warmup = max(5, min(50, floor_ticks // 10))
+    for rep in range(reps):
+        for n in sizes:
+            log(f"lockstep N={n} rep {rep + 1}/{reps}: floor")
+            floors[n].append(run_floor(n, floor_ticks, warmup=warmup))
+            log(f"lockstep N={n} rep {rep + 1}/{reps}: fleet")
+            fleets[n].append(fleet_lockstep_tick(n, fleet_duration, work))
+    out = []
+    for n in sizes:
+        ticks = [x for run in floors[n] for x in run["tick_s"]]
+        floor_mean = (sum(r["elapsed_s"] for r in floors[n])
+                      / sum(r["ticks"] for r in floors[n]))
+        fleet_mean = (sum(r["simulation_s"] for r in fleets[n])
+                      / sum(r["ticks"] for r in fleets[n]))
+        paired = [fl["mean_tick_s"] / (fr["elapsed_s"] / fr["ticks"])
+                  for fr, fl in zip(floors[n], fleets[n])]
+        out.append({
+            "n": n,
+            "floor": {"runs": len(floors[n]), "ticks": len(ticks),
+                      "p50_ms": 1e3 * percentile(ticks, 50), "p99_ms": 1e3 * percentile(ticks, 99),
+                      "mean_ms": 1e3 * floor_mean,
+                      "startup_s": statistics.median(r["startup_s"] for r in floors[n]),
+                      "message_bytes": floors[n][0]["message_bytes"]},
+            "fleet": {"runs": len(fleets[n]), "ticks": sum(r["ticks"] for r in fleets[n]),
+                      "mean_ms": 1e3 * fleet_mean, "p50_ms": None, "p99_ms": None,
+                      "percentiles_note": "the fleet exposes no per-tick wall times: "
+                                          "mean = summary wall_time_s.simulation / ticks",
+                      "startup_s": statistics.median(r["startup_s"] for r in fleets[n]),
+                      "tick_timeouts": sum(r["tick_timeouts"] for r in fleets[n])},
+            "ratio_fleet_over_floor_mean": fleet_mean / floor_mean,
+            "ratio_per_pair": paired,
+        })
+    return out
+
+
+def run_all(quick: bool, work: Path, log: Any) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    results: dict[str, Any] = {"meta": {**machine(), "quick": quick,
+                                        "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                        "fleet_message_bytes": fleet_message_sizes()}}
+    if quick:
+        results["lockstep"] = lockstep([3], reps=1, floor_ticks=50, fleet_duration=0.5,
+                                       work=work, log=log)
+    else:
+        results["lockstep"] = lockstep([3, 10, 20], reps=2, floor_ticks=1000,
+                                       fleet_duration=5.0, work=work, log=log)
+    log("paper scenario end to end")
+    results["paper"] = paper_end_to_end(work, duration=1.0 if quick else None)
+    sizes = [10] if quick else [10, 100, 1000, 10000]
+    log(f"world step M={sizes}")
+    results["world_step"] = [bench_world_step(m, batches=3 if quick else 7) for m in sizes]
+    results["world_backend_tick"] = [bench_backend_tick(m, batches=3 if quick else 5)
+                                     for m in sizes]
+    rt_sizes = [3] if quick else [10, 20]
+    results["realtime"] = []
+    for n in rt_sizes:
+        log(f"realtime N={n}")
+        results["realtime"].append(realtime_at_scale(n, 1.0 if quick else 4.0, work))
+    results["meta"]["bench_wall_s"] = time.perf_counter() - t0
+    return results
+
+
+# --- the table -----------------------------------------------------------------------------
+
+
+def _ms(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3f}"
+
+
+def table(results: dict[str, Any]) -> str:
+    m = results["meta"]
+    lines = [f"machine: {m['nproc']} vCPU, {m['cpu_model']}; Python {m['python']}, "
+             f"zenoh {m['zenoh']}, numpy {m['numpy']}{'  (QUICK)' if m['quick'] else ''}",
+             "",
+             "1-2. lockstep tick, ms (floor: bare Zenoh, same processes/keys/sizes; "
+             "fleet: python -m fleet run)",
+             f"{'N':>4} {'floor p50':>10} {'floor p99':>10} {'floor mean':>11} "
+             f"{'fleet mean':>11} {'fleet p50/p99':>14} {'fleet/floor':>12}"]
+    for row in results["lockstep"]:
+        f, g = row["floor"], row["fleet"]
+        lines.append(f"{row['n']:>4} {_ms(f['p50_ms']):>10} {_ms(f['p99_ms']):>10} "
+                     f"{_ms(f['mean_ms']):>11} {_ms(g['mean_ms']):>11} {'n/a*':>14} "
+                     f"{row['ratio_fleet_over_floor_mean']:>11.2f}x")
+    lines.append("   * the fleet exposes no per-tick wall times: its figure is the mean "
+                 "(summary wall_time_s.simulation / ticks); the ratio is mean over mean")
+    p = results["paper"]
+    lines += ["", "3. paper scenario end to end (python -m fleet run configs/paper.yaml "
+                  "--quiet, figures on), s",
+              f"   ticks {p['ticks']}: total {p['total_s']:.2f} = start-up {p['startup_s']:.2f}"
+              f" + simulation {p['simulation_s']:.2f} + rest {p['rest_s']:.2f} "
+              "(launch and imports, teardown, writing, figures)"]
+    lines += ["", "4. world step per call, us (project vs inline numpy floor)",
+              f"{'M':>6} {'unicycle':>10} {'floor':>10} {'ratio':>7} "
+              f"{'rel_meas':>10} {'floor':>10} {'ratio':>7} {'SimWorld tick':>14} {'ratio':>7}"]
+    backend = {b["m"]: b for b in results["world_backend_tick"]}
+    for w in results["world_step"]:
+        b = backend.get(w["m"], {})
+        bt = f"{1e6 * b['backend_tick_s']:.1f}" if "backend_tick_s" in b else "error"
+        br = f"{b['ratio']:.2f}" if "ratio" in b else "-"
+        lines.append(f"{w['m']:>6} {1e6 * w['unicycle_step_s']:>10.1f} "
+                     f"{1e6 * w['unicycle_floor_s']:>10.1f} {w['unicycle_ratio']:>7.2f} "
+                     f"{1e6 * w['relative_measurements_s']:>10.1f} "
+                     f"{1e6 * w['relative_floor_s']:>10.1f} {w['relative_ratio']:>7.2f} "
+                     f"{bt:>14} {br:>7}")
+    lines.append("   SimWorld tick = backend.sense + backend.actuate (with saturation and the "
+                 "per-robot dicts), vs both numpy floors")
+    lines += ["", "5. real time (--clock realtime), dt = 0.02 s",
+              f"{'N':>4} {'ticks':>6} {'late %':>7} {'worst %':>8} {'RSS/robot MiB':>14} "
+              f"{'fleet CPU cores':>16} {'CPU total s':>12} {'to alive s':>11}"]
+    for r in results["realtime"]:
+        lines.append(f"{r['n']:>4} {r['ticks']:>6} {r['late_pct']:>7.2f} "
+                     f"{r['worst_robot_late_pct']:>8.2f} {r['rss_per_robot_mib']:>14.1f} "
+                     f"{r['cpu_cores_during_simulation']:>16.2f} {r['cpu_total_s']:>12.2f} "
+                     f"{r['startup_s']:>11.2f}")
+    lines.append(f"   (of {m['nproc']} cores; CPU cores = utime+stime of every fleet process "
+                 "over the simulation / its wall time)")
+    lines.append(f"\nbenchmark wall time: {m['bench_wall_s']:.1f} s")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
+    p.add_argument("--quick", action="store_true", help="smallest sizes, few ticks")
+    p.add_argument("--json", type=Path, default=DEFAULT_JSON, help="where to write results")
+    p.add_argument("--keep", action="store_true", help="keep the run folders (printed)")
+    args = p.parse_args(argv)
+
+    def log(message: str) -> None:
+        print(f"[bench] {message}", file=sys.stderr, flush=True)
+
+    work = Path(tempfile.mkdtemp(prefix="bench-"))
+    try:
+        results = run_all(args.quick, work, log)
+    finally:
+        if args.keep:
+            log(f"run folders kept in {work}")
+        else:
+            shutil.rmtree(work, ignore_errors=True)
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(results, indent=2) + "\n")
+    print(table(results))
+    print(f"\nJSON: {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

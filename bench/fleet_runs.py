@@ -1,0 +1,186 @@
+"""The real fleet, run as a user runs it: ``python -m fleet run CFG ...`` as a subprocess.
+
+Scenario files for N robots are generated here: a straight column, the head on a constant
+trajectory, every follower 1 m behind its leader (its desired separation d = 1 m), the speed
+bounds a rising down the column so that Theorem 1 (a_i < min{a_j, d_j b_j}, strict) holds
+for every pair.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from bench.procs import ROOT, cmdline, cpu_seconds, descendants, rss_kib, start, stop
+
+HEAD_A = 0.5
+FOLLOWER_A0 = 1.0  # robot 2; each further follower a step more, so a_leader < a_follower
+A_STEP = 0.05  # the step up to 40 robots; for more, steps that keep every a below 3 < d b
+B = 4.0
+D = 1.0
+
+
+def column_config(n: int, *, dt: float = 0.01, duration: float = 5.0,
+                  clock: str = "lockstep", name: str | None = None) -> dict[str, Any]:
+    """An N-robot column scenario as a YAML-ready mapping (see configs/paper.yaml)."""
+    if n < 2:
+        raise ValueError(f"a column needs at least 2 robots, got {n}")
+    step = min(A_STEP, 2.0 / n)
+    robots: list[dict[str, Any]] = [{
+        "id": 1, "pose": [0.0, 0.0, 0.0], "a": HEAD_A, "b": B,
+        "trajectory": {"kind": "constant", "v": 0.3, "w": 0.0},
+    }]
+    for j in range(2, n + 1):
+        robots.append({"id": j, "pose": [-(j - 1) * D, 0.0, 0.0],
+                       "a": FOLLOWER_A0 + step * (j - 2), "b": B, "d": D,
+                       "noise": {"l": 0.0, "psi": 0.0, "beta": 0.0}})
+    return {"name": name or f"bench-column-{n}", "seed": 0, "clock": clock, "dt": dt,
+            "duration": duration, "controller": "paper", "robots": robots}
+
+
+def write_column_config(path: Path, n: int, **kwargs: Any) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(column_config(n, **kwargs), sort_keys=False))
+    return path
+
+
+def _read_summary(out_dir: Path) -> dict[str, Any]:
+    path = out_dir / "summary.json"
+    if not path.exists():
+        raise RuntimeError(f"no summary.json in {out_dir} (see {out_dir / 'logs'})")
+    return json.loads(path.read_text())
+
+
+def run_fleet_cli(config: Path, out_dir: Path, extra: list[str], timeout: float
+                  ) -> tuple[float, dict[str, Any]]:
+    """``python -m fleet run CONFIG --out OUT_DIR --quiet EXTRA``: (wall s, summary)."""
+    proc: subprocess.Popen | None = None
+    try:
+        t0 = time.perf_counter()
+        proc = start(["-m", "fleet", "run", str(config), "--out", str(out_dir), "--quiet",
+                      *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        out, err = proc.communicate(timeout=timeout)
+        wall = time.perf_counter() - t0
+    finally:
+        if proc is not None:
+            stop([proc])
+    if proc.returncode != 0:
+        raise RuntimeError(f"fleet run {config} exited with {proc.returncode}: "
+                           f"{(out + err).decode(errors='replace')[-2000:]}")
+    return wall, _read_summary(out_dir)
+
+
+def fleet_lockstep_tick(n: int, duration: float, work: Path, timeout: float = 300.0
+                        ) -> dict[str, Any]:
+    """The fleet's mean lockstep tick at N robots: wall_time_s.simulation / ticks.
+
+    The fleet exposes no per-tick wall times (summary.json has the simulation's total, the
+    CSVs carry simulated time only), so only the mean is reported.
+    """
+    tag = f"n{n}-{time.monotonic_ns()}"
+    config = write_column_config(work / f"{tag}.yaml", n, duration=duration)
+    wall, summary = run_fleet_cli(config, work / tag, ["--no-figures"], timeout)
+    ticks = summary["ticks_completed"]
+    if summary["outcome"] != "completed" or ticks <= 0:
+        raise RuntimeError(f"fleet N={n}: {summary['outcome']}: {summary.get('error')}")
+    sim = summary["wall_time_s"]["simulation"]
+    timeouts = sum(summary["world"].get("tick_timeouts", {}).values())
+    return {"n": n, "ticks": ticks, "simulation_s": sim, "mean_tick_s": sim / ticks,
+            "startup_s": summary["wall_time_s"]["startup"], "command_wall_s": wall,
+            "tick_timeouts": timeouts}
+
+
+def paper_end_to_end(work: Path, duration: float | None = None, timeout: float = 300.0
+                     ) -> dict[str, Any]:
+    """Wall time of ``python -m fleet run configs/paper.yaml --out DIR --quiet`` (figures on),
+    split into start-up, simulation (summary.json wall_time_s) and the rest."""
+    out_dir = work / f"paper-{time.monotonic_ns()}"
+    extra = [] if duration is None else ["--duration", str(duration)]
+    wall, summary = run_fleet_cli(ROOT / "configs" / "paper.yaml", out_dir, extra, timeout)
+    startup = summary["wall_time_s"]["startup"]
+    sim = summary["wall_time_s"]["simulation"]
+    ticks = summary["ticks_completed"]
+    return {"duration_s": duration if duration is not None else ticks * summary.get("dt", 0.01),
+            "ticks": summary["ticks_completed"], "total_s": wall, "startup_s": startup,
+            "simulation_s": sim, "rest_s": wall - startup - sim,
+            "figures": sorted(p.name for p in (out_dir / "figures").glob("*.png"))}
+
+
+def realtime_at_scale(n: int, duration: float, work: Path, dt: float = 0.02,
+                      timeout: float = 300.0) -> dict[str, Any]:
+    """``fleet run --clock realtime`` at period dt: % late commands, robot RSS, fleet CPU.
+
+    While it runs, /proc is sampled: VmRSS of every robot process (largest seen) and
+    utime + stime of every process of the fleet over the simulation (first sample after
+    states.csv appears to the last sample before summary.json does). The whole command's
+    CPU (every process, start to exit) comes from getrusage(RUSAGE_CHILDREN).
+    """
+    tag = f"rt-n{n}-{time.monotonic_ns()}"
+    config = write_column_config(work / f"{tag}.yaml", n, dt=dt, duration=duration,
+                                 clock="realtime")
+    out_dir = work / tag
+    usage0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    rss: dict[int, int] = {}
+    cpu_first: dict[int, float] = {}
+    cpu_last: dict[int, float] = {}
+    window: list[float] = []
+    proc: subprocess.Popen | None = None
+    try:
+        t0 = time.perf_counter()
+        proc = start(["-m", "fleet", "run", str(config), "--out", str(out_dir), "--quiet",
+                      "--no-figures"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        deadline = time.monotonic() + timeout
+        while proc.poll() is None and time.monotonic() < deadline:
+            simulating = ((out_dir / "states.csv").exists()
+                          and not (out_dir / "summary.json").exists())
+            now = time.perf_counter()
+            for pid in [proc.pid, *descendants(proc.pid)]:
+                args = cmdline(pid)
+                if "robot" in args:
+                    kib = rss_kib(pid)
+                    if kib is not None:
+                        rss[pid] = max(rss.get(pid, 0), kib)
+                if simulating:
+                    cpu = cpu_seconds(pid)
+                    if cpu is not None:
+                        cpu_first.setdefault(pid, cpu)
+                        cpu_last[pid] = cpu
+            if simulating:
+                window = [window[0] if window else now, now]
+            time.sleep(0.1)
+        out, err = proc.communicate(timeout=max(1.0, deadline - time.monotonic()))
+        wall = time.perf_counter() - t0
+    finally:
+        if proc is not None:
+            stop([proc])
+    usage1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise RuntimeError(f"realtime N={n} exited with {proc.returncode}: "
+                           f"{(out + err).decode(errors='replace')[-2000:]}")
+    summary = _read_summary(out_dir)
+    ticks = summary["ticks_completed"]
+    missing = summary["world"].get("missing_commands", {})
+    total_missing = sum(missing.values())
+    span = window[1] - window[0] if len(window) == 2 else 0.0
+    cpu_sim = sum(cpu_last[p] - cpu_first[p] for p in cpu_last)
+    cpu_total = (usage1.ru_utime + usage1.ru_stime) - (usage0.ru_utime + usage0.ru_stime)
+    return {
+        "n": n, "dt": dt, "ticks": ticks, "command_wall_s": wall,
+        "late_pct": 100.0 * total_missing / (ticks * n) if ticks else float("nan"),
+        "worst_robot_late_pct": 100.0 * max(missing.values(), default=0) / ticks
+        if ticks else float("nan"),
+        "rss_per_robot_mib": (sum(rss.values()) / len(rss) / 1024.0) if rss else float("nan"),
+        "rss_robot_processes": len(rss),
+        "cpu_cores_during_simulation": cpu_sim / span if span > 0 else float("nan"),
+        "cpu_sample_window_s": span,
+        "cpu_total_s": cpu_total,
+        "startup_s": summary["wall_time_s"]["startup"],
+        "nproc": os.cpu_count(),
+    }

@@ -1,0 +1,317 @@
+"""The bare-Zenoh floor of the fleet's lockstep tick.
+
+The same processes and the same message pattern as the fleet, and nothing else: one hub
+"world" process and N "robot" processes, the fleet's key shapes (``<prefix>/world/sensor/<j>``,
+``<prefix>/robot/<j>/lead``, ``<prefix>/robot/<j>/cmd``), msgpack maps of the fleet's size.
+Per tick the world puts one sensor message per robot; the head answers at once; robot j > 1
+answers when its leader's ``lead`` of the same tick is in, first ``lead`` (if it has a
+follower) then ``cmd``; the tick ends when the world has all N commands, and the world starts
+the next one at once. No controller, no validation, no recording, no queue between the Zenoh
+callback and the work: the callback that completes a tick does the next step itself.
+
+``python -m bench.floor world|robot ...`` are the processes; `run_floor` starts them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import secrets
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+import msgpack
+
+from bench.procs import die_with_parent, free_loopback_port, start, stop
+
+STARTUP_TIMEOUT_S = 60.0
+STALL_TIMEOUT_S = 10.0  # no tick completed for this long: the run is aborted
+
+
+# --- payloads ------------------------------------------------------------------------------
+
+
+def _pad_to(body: dict[str, Any], size: int) -> bytes:
+    """msgpack `body`, with a ``pad`` bin field if needed to reach `size` bytes."""
+    raw = msgpack.packb(body, use_bin_type=True)
+    if len(raw) >= size:
+        return raw
+    pad = max(0, size - len(raw) - 6)  # key "pad" (4 bytes) + bin8 header (2 bytes)
+    padded = msgpack.packb({**body, "pad": b"\0" * pad}, use_bin_type=True)
+    return padded
+
+
+def sensor_payload(tick: int, t: float, head: bool, size: int) -> bytes:
+    readings = [] if head else [[tick, t, 1.0, 0.01, 0.02]]
+    return _pad_to({"schema": 1, "tick": tick, "t": t, "lead_expected": not head,
+                    "readings": readings}, size)
+
+
+def command_payload(tick: int, t: float, size: int, sent: bool) -> bytes:
+    body: dict[str, Any] = {"schema": 1, "tick": tick, "t": t,
+                            "commands": [[tick, t, 0.3, 0.01]]}
+    if sent:
+        body["sent"] = [0.3, 0.01]
+    return _pad_to(body, size)
+
+
+def fleet_message_sizes() -> dict[str, Any]:
+    """Encoded sizes of the fleet's own sensor and command messages at a typical tick,
+    read from `fleet.contract` (best effort: the schema evolves; None where it failed)."""
+    out: dict[str, Any] = {"sensor_follower": None, "sensor_head": None, "command": None,
+                           "lead": None}
+    try:
+        from fleet import contract as c
+
+        k, t = 1234, 12.34
+        reading = c.Reading(k, t, 1.0, 0.01, 0.02)
+        out["sensor_follower"] = len(c.encode_sensor(c.SensorMsg(k, t, (reading,), True)))
+        out["sensor_head"] = len(c.encode_sensor(c.SensorMsg(k, t, (), False)))
+        command = c.Command(k, t, 0.3, 0.01)
+        out["command"] = len(c.encode_command(c.CommandMsg(k, t, (command,), (0.3, 0.01))))
+        out["lead"] = len(c.encode_command(c.CommandMsg(k, t, (command,))))
+    except Exception as exc:  # a schema change must not break the benchmark
+        out["error"] = f"{type(exc).__name__}: {exc}"
+    return out
+
+
+# --- the processes -------------------------------------------------------------------------
+
+
+def _zenoh_config(listen: str | None, connect: str | None) -> Any:
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps([connect]))
+    conf.insert_json5("listen/endpoints", json.dumps([listen or "tcp/127.0.0.1:0"]))
+    return conf
+
+
+def _wait_for(predicate: Any, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{what} after {timeout:g} s")
+        time.sleep(0.005)
+
+
+def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
+               sensor_bytes: int, head_sensor_bytes: int, dt: float = 0.01) -> dict[str, Any]:
+    """The hub: runs `warmup + ticks` lockstep ticks; returns the measured tick times."""
+    import zenoh
+
+    total = warmup + ticks
+    lock = threading.Lock()
+    done = threading.Event()
+    alive: set[str] = set()
+    state = {"tick": -1, "count": 0, "t0": 0.0}
+    ends: list[float] = [0.0] * total
+    starts: list[float] = [0.0] * total
+    sensor_pubs: list[Any] = []
+
+    def begin(k: int) -> None:  # called with the lock held
+        state["tick"], state["count"] = k, 0
+        t = k * dt
+        starts[k] = time.perf_counter()
+        for j, pub in enumerate(sensor_pubs, start=1):
+            pub.put(sensor_payload(k, t, j == 1, head_sensor_bytes if j == 1 else sensor_bytes))
+
+    def on_cmd(sample: zenoh.Sample) -> None:
+        k = msgpack.unpackb(sample.payload.to_bytes())["tick"]
+        with lock:
+            if k != state["tick"]:
+                return
+            state["count"] += 1
+            if state["count"] < n:
+                return
+            ends[k] = time.perf_counter()
+            if k + 1 < total:
+                begin(k + 1)
+            else:
+                done.set()
+
+    def on_alive(sample: zenoh.Sample) -> None:
+        with lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                alive.add(str(sample.key_expr))
+            else:
+                alive.discard(str(sample.key_expr))
+
+    with zenoh.open(_zenoh_config(endpoint, None)) as session, \
+            session.declare_subscriber(f"{prefix}/robot/*/cmd", on_cmd), \
+            session.liveliness().declare_subscriber(f"{prefix}/alive/robot/*", on_alive,
+                                                    history=True), \
+            session.declare_publisher(f"{prefix}/world/control") as control:
+        for j in range(1, n + 1):
+            sensor_pubs.append(session.declare_publisher(f"{prefix}/world/sensor/{j}"))
+        try:
+            t_startup = time.perf_counter()
+            _wait_for(lambda: len(alive) >= n and all(p.matching_status.matching
+                                                      for p in sensor_pubs),
+                      STARTUP_TIMEOUT_S, "robots not alive")
+            startup = time.perf_counter() - t_startup
+            with lock:
+                begin(0)
+            last, last_tick = time.monotonic(), 0
+            while not done.wait(0.05):
+                if state["tick"] != last_tick:
+                    last, last_tick = time.monotonic(), state["tick"]
+                elif time.monotonic() - last > STALL_TIMEOUT_S:
+                    raise TimeoutError(f"tick {last_tick} stalled for {STALL_TIMEOUT_S:g} s")
+            control.put(msgpack.packb({"schema": 1, "kind": "end", "tick": total - 1}))
+            time.sleep(0.05)  # let the end message leave before the session closes
+        finally:
+            for pub in sensor_pubs:
+                pub.undeclare()
+    per_tick = [ends[k] - starts[k] for k in range(warmup, total)]
+    return {"n": n, "ticks": ticks, "warmup": warmup, "startup_s": startup,
+            "tick_s": per_tick, "elapsed_s": ends[total - 1] - starts[warmup]}
+
+
+def robot_main(prefix: str, n: int, robot: int, endpoint: str, command_bytes: int,
+               lead_bytes: int, lifetime: float) -> None:
+    """One robot: answers every sensor tick (after its leader's lead of the same tick)."""
+    import zenoh
+
+    head, has_follower = robot == 1, robot < n
+    lock = threading.Lock()
+    end = threading.Event()
+    sensors: set[int] = set()
+    leads: set[int] = set()
+    pubs: dict[str, Any] = {}
+
+    def answer(k: int) -> None:  # called with the lock held
+        t = k * 0.01
+        if has_follower:
+            pubs["lead"].put(command_payload(k, t, lead_bytes, sent=False))
+        pubs["cmd"].put(command_payload(k, t, command_bytes, sent=True))
+
+    def try_answer(k: int) -> None:
+        if k in sensors and k in leads:
+            sensors.discard(k)
+            leads.discard(k)
+            answer(k)
+
+    def on_sensor(sample: zenoh.Sample) -> None:
+        k = msgpack.unpackb(sample.payload.to_bytes())["tick"]
+        with lock:
+            if head:
+                answer(k)
+            else:
+                sensors.add(k)
+                try_answer(k)
+
+    def on_lead(sample: zenoh.Sample) -> None:
+        k = msgpack.unpackb(sample.payload.to_bytes())["tick"]
+        with lock:
+            leads.add(k)
+            try_answer(k)
+
+    def on_control(_sample: zenoh.Sample) -> None:
+        end.set()
+
+    with zenoh.open(_zenoh_config(None, endpoint)) as session, \
+            session.declare_subscriber(f"{prefix}/world/sensor/{robot}", on_sensor), \
+            session.declare_subscriber(f"{prefix}/world/control", on_control):
+        lead_sub = None
+        if not head:
+            lead_sub = session.declare_subscriber(f"{prefix}/robot/{robot - 1}/lead", on_lead)
+        try:
+            pubs["cmd"] = session.declare_publisher(f"{prefix}/robot/{robot}/cmd")
+            if has_follower:
+                pubs["lead"] = session.declare_publisher(f"{prefix}/robot/{robot}/lead")
+            _wait_for(lambda: all(p.matching_status.matching for p in pubs.values()),
+                      STARTUP_TIMEOUT_S, f"robot {robot}: no subscriber")
+            with session.liveliness().declare_token(f"{prefix}/alive/robot/{robot}"):
+                end.wait(lifetime)
+        finally:
+            if lead_sub is not None:
+                lead_sub.undeclare()
+            for pub in pubs.values():
+                pub.undeclare()
+
+
+# --- the launcher --------------------------------------------------------------------------
+
+
+def message_sizes() -> dict[str, int]:
+    """The floor's payload sizes: the fleet's own sizes where known, else the floor's."""
+    fleet = fleet_message_sizes()
+    own = {"sensor": len(sensor_payload(1234, 12.34, False, 0)),
+           "sensor_head": len(sensor_payload(1234, 12.34, True, 0)),
+           "command": len(command_payload(1234, 12.34, 0, sent=True)),
+           "lead": len(command_payload(1234, 12.34, 0, sent=False))}
+    return {"sensor": max(own["sensor"], fleet.get("sensor_follower") or 0),
+            "sensor_head": max(own["sensor_head"], fleet.get("sensor_head") or 0),
+            "command": max(own["command"], fleet.get("command") or 0),
+            "lead": max(own["lead"], fleet.get("lead") or 0)}
+
+
+def run_floor(n: int, ticks: int, warmup: int = 20, timeout: float = 120.0) -> dict[str, Any]:
+    """Start the floor's world and N robots as processes, run it, stop them all."""
+    prefix = f"bench/floor-{secrets.token_hex(4)}"
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    sizes = message_sizes()
+    common = ["-m", "bench.floor", "--prefix", prefix, "--n", str(n), "--endpoint", endpoint]
+    procs: list[subprocess.Popen] = []
+    try:
+        world = start([*common, "world", "--ticks", str(ticks), "--warmup", str(warmup),
+                       "--sensor-bytes", str(sizes["sensor"]),
+                       "--sensor-head-bytes", str(sizes["sensor_head"])],
+                      stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        procs.append(world)
+        for j in range(1, n + 1):
+            procs.append(start([*common, "robot", "--id", str(j), "--command-bytes",
+                                str(sizes["command"]), "--lead-bytes", str(sizes["lead"]),
+                                "--lifetime", str(timeout)]))
+        out, err = world.communicate(timeout=timeout)
+        if world.returncode != 0:
+            raise RuntimeError(f"floor world exited with {world.returncode}: "
+                               f"{err.decode(errors='replace')[-2000:]}")
+        result = json.loads(out.decode().strip().splitlines()[-1])
+        result["message_bytes"] = sizes
+        return result
+    finally:
+        stop(procs)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.floor", description=__doc__)
+    p.add_argument("--prefix", required=True)
+    p.add_argument("--n", type=int, required=True)
+    p.add_argument("--endpoint", required=True)
+    sub = p.add_subparsers(dest="role", required=True)
+    w = sub.add_parser("world")
+    w.add_argument("--ticks", type=int, required=True)
+    w.add_argument("--warmup", type=int, default=20)
+    w.add_argument("--sensor-bytes", type=int, default=0)
+    w.add_argument("--sensor-head-bytes", type=int, default=0)
+    r = sub.add_parser("robot")
+    r.add_argument("--id", type=int, required=True)
+    r.add_argument("--command-bytes", type=int, default=0)
+    r.add_argument("--lead-bytes", type=int, default=0)
+    r.add_argument("--lifetime", type=float, default=120.0)
+    args = p.parse_args(argv)
+    die_with_parent()
+    if args.role == "world":
+        result = world_main(args.prefix, args.n, args.ticks, args.warmup, args.endpoint,
+                            args.sensor_bytes, args.sensor_head_bytes)
+        if not all(math.isfinite(x) and x > 0 for x in result["tick_s"]):
+            print("non-positive tick time", file=sys.stderr)
+            return 1
+        print(json.dumps(result))
+    else:
+        robot_main(args.prefix, args.n, args.id, args.endpoint, args.command_bytes,
+                   args.lead_bytes, args.lifetime)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,167 @@
+"""The world's per-tick numerics against a bare numpy floor, for M robots.
+
+`sim_world.kinematics.unicycle_step` (eq. (2) integrated exactly: the chord form) and
+`relative_measurements` (the sensor's true l, psi, beta) are timed next to inline floors
+that do the same arithmetic with the fewest numpy calls, into preallocated buffers. Both
+are timed in the same run, in alternating batches; each figure is the median per-call time
+over the batches. The floors' results are checked against the project's.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from sim_world.kinematics import relative_measurements, unicycle_step
+
+TWO_PI = 2.0 * np.pi
+
+
+class UnicycleFloor:
+    """Exact unicycle step, x += v dt sinc(w dt / 2) cos(theta + w dt / 2) etc., in place."""
+
+    def __init__(self, m: int) -> None:
+        self.half = np.empty(m)
+        self.mid = np.empty(m)
+        self.tmp = np.empty(m)
+        self.out = np.empty((m, 3))
+
+    def __call__(self, poses: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float
+                 ) -> np.ndarray:
+        half, mid, tmp, out = self.half, self.mid, self.tmp, self.out
+        np.multiply(w, 0.5 * dt / np.pi, out=tmp)
+        chord = np.sinc(tmp)  # the one allocation: np.sinc takes no out=
+        chord *= v
+        chord *= dt
+        np.multiply(w, 0.5 * dt, out=half)
+        theta = poses[:, 2]
+        np.add(theta, half, out=mid)
+        np.cos(mid, out=tmp)
+        np.multiply(chord, tmp, out=tmp)
+        np.add(poses[:, 0], tmp, out=out[:, 0])
+        np.sin(mid, out=tmp)
+        np.multiply(chord, tmp, out=tmp)
+        np.add(poses[:, 1], tmp, out=out[:, 1])
+        np.multiply(w, dt, out=tmp)
+        tmp += theta
+        tmp += np.pi
+        np.mod(tmp, TWO_PI, out=tmp)
+        np.subtract(tmp, np.pi, out=out[:, 2])
+        return out
+
+
+class RelativeFloor:
+    """The true (l, psi, beta) of each robot's leader (the column: leader = the robot ahead)."""
+
+    def __init__(self, m: int) -> None:
+        self.dx = np.empty(m - 1)
+        self.dy = np.empty(m - 1)
+        self.l = np.empty(m - 1)
+        self.psi = np.empty(m - 1)
+        self.beta = np.empty(m - 1)
+
+    def __call__(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        dx, dy, l_ij, psi, beta = self.dx, self.dy, self.l, self.psi, self.beta
+        np.subtract(poses[:-1, 0], poses[1:, 0], out=dx)  # leaders are a slice: no gather
+        np.subtract(poses[:-1, 1], poses[1:, 1], out=dy)
+        np.hypot(dx, dy, out=l_ij)
+        np.arctan2(dy, dx, out=psi)
+        for angle, base in ((psi, psi), (beta, poses[:-1, 2])):
+            np.subtract(base, poses[1:, 2], out=angle)
+            angle += np.pi
+            np.mod(angle, TWO_PI, out=angle)
+            angle -= np.pi
+        return l_ij, psi, beta
+
+
+def _time_pair(a: Callable[[], Any], b: Callable[[], Any], batches: int, min_batch_s: float
+               ) -> tuple[float, float]:
+    """Median per-call seconds of a and b, in alternating batches sized to ~min_batch_s."""
+    calls = 1
+    while True:  # size the batch on a
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            a()
+        if time.perf_counter() - t0 >= min_batch_s or calls >= 1 << 20:
+            break
+        calls *= 2
+    per_a: list[float] = []
+    per_b: list[float] = []
+    for _ in range(batches):
+        for fn, into in ((a, per_a), (b, per_b)):
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                fn()
+            into.append((time.perf_counter() - t0) / calls)
+    return statistics.median(per_a), statistics.median(per_b)
+
+
+def bench_world_step(m: int, batches: int = 7, min_batch_s: float = 0.02, seed: int = 0
+                     ) -> dict[str, Any]:
+    """unicycle_step and relative_measurements vs their numpy floors at M robots."""
+    rng = np.random.default_rng(seed)
+    poses = np.column_stack([rng.uniform(-50, 50, m), rng.uniform(-50, 50, m),
+                             rng.uniform(-np.pi, np.pi, m)])
+    v = rng.uniform(0.0, 1.0, m)
+    w = rng.uniform(-1.0, 1.0, m)
+    w[::7] = 0.0  # straight-line robots: the sinc branch at w = 0
+    dt = 0.01
+    leaders = np.arange(0, m - 1)
+    followers = np.arange(1, m)
+    step_floor = UnicycleFloor(m)
+    rel_floor = RelativeFloor(m)
+
+    ours, floor = unicycle_step(poses, v, w, dt), step_floor(poses, v, w, dt)
+    step_err = float(np.max(np.abs(ours - floor)))
+    rel_ours, rel_flr = relative_measurements(poses, leaders, followers), rel_floor(poses)
+    rel_err = float(max(np.max(np.abs(x - y)) for x, y in zip(rel_ours, rel_flr)))
+    if step_err > 1e-9 or rel_err > 1e-9:
+        raise AssertionError(f"floor disagrees with the project: {step_err}, {rel_err}")
+
+    step_s, step_floor_s = _time_pair(lambda: unicycle_step(poses, v, w, dt),
+                                      lambda: step_floor(poses, v, w, dt), batches, min_batch_s)
+    rel_s, rel_floor_s = _time_pair(lambda: relative_measurements(poses, leaders, followers),
+                                    lambda: rel_floor(poses), batches, min_batch_s)
+    return {"m": m,
+            "unicycle_step_s": step_s, "unicycle_floor_s": step_floor_s,
+            "unicycle_ratio": step_s / step_floor_s, "unicycle_max_abs_diff": step_err,
+            "relative_measurements_s": rel_s, "relative_floor_s": rel_floor_s,
+            "relative_ratio": rel_s / rel_floor_s, "relative_max_abs_diff": rel_err}
+
+
+def bench_backend_tick(m: int, batches: int = 5, min_batch_s: float = 0.02) -> dict[str, Any]:
+    """`SimWorld.sense` + `SimWorld.actuate` per tick at M robots: the world's whole step
+    (numpy plus the per-robot Python objects it hands to the protocol layer). Best effort:
+    the backend's API evolves, so a failure is reported, not raised."""
+    try:
+        from bench.fleet_runs import column_config
+        from fleet.config import parse_config
+        from sim_world.backend import SimWorld
+
+        world = SimWorld(parse_config(column_config(m), f"<bench column {m}>"))
+        commands = {r: (0.3, 0.01) for r in world.robot_ids}
+        state = {"k": 0}
+
+        def tick() -> None:
+            k = state["k"]
+            world.sense(k, k * 0.01)
+            world.actuate(commands, 0.01)
+            state["k"] = k + 1
+
+        floor_step, floor_rel = UnicycleFloor(m), RelativeFloor(m)
+        poses = world.truth()
+        v, w = np.full(m, 0.3), np.full(m, 0.01)
+
+        def floor() -> None:
+            floor_rel(poses)
+            floor_step(poses, v, w, 0.01)
+
+        tick_s, floor_s = _time_pair(tick, floor, batches, min_batch_s)
+        return {"m": m, "backend_tick_s": tick_s, "numpy_floor_s": floor_s,
+                "ratio": tick_s / floor_s}
+    except Exception as exc:
+        return {"m": m, "error": f"{type(exc).__name__}: {exc}"}

@@ -1,0 +1,49 @@
+"""Smoke test of the benchmark at its smallest size: it runs end to end and writes its JSON.
+
+No timing thresholds here: the timing goals live in the benchmark (docs/performance.md).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _positive(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0
+
+
+def test_bench_quick_writes_positive_figures(tmp_path: Path) -> None:
+    out = tmp_path / "results.json"
+    result = subprocess.run([sys.executable, "-m", "bench", "--quick", "--json", str(out)],
+                            cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-3000:] + result.stdout[-3000:]
+    assert "lockstep tick" in result.stdout
+    data = json.loads(out.read_text())
+    assert {"meta", "lockstep", "paper", "world_step", "world_backend_tick",
+            "realtime"} <= set(data)
+    assert data["meta"]["quick"] is True
+
+    (row,) = data["lockstep"]
+    assert row["n"] == 3
+    for key in ("p50_ms", "p99_ms", "mean_ms"):
+        assert _positive(row["floor"][key]), (key, row["floor"])
+    assert _positive(row["fleet"]["mean_ms"])
+    assert _positive(row["ratio_fleet_over_floor_mean"])
+
+    paper = data["paper"]
+    for key in ("total_s", "startup_s", "simulation_s", "ticks"):
+        assert _positive(paper[key]), (key, paper)
+
+    (step,) = data["world_step"]
+    for key in ("unicycle_step_s", "unicycle_floor_s", "unicycle_ratio",
+                "relative_measurements_s", "relative_floor_s", "relative_ratio"):
+        assert _positive(step[key]), (key, step)
+
+    (rt,) = data["realtime"]
+    assert _positive(rt["ticks"]) and _positive(rt["rss_per_robot_mib"])
+    assert rt["late_pct"] >= 0 and _positive(rt["cpu_total_s"])

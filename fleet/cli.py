@@ -169,6 +169,26 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_can_bridge(args: argparse.Namespace) -> int:
+    from fleet import can_bridge
+
+    _die_with_parent()
+    config, _ = _load(args)
+    options = robot_options(config.zenoh.world_endpoint, _session_options(args, config))
+    bus_options = _parse_set(args.bus_option)
+    return can_bridge.main(config, args.id, run_id=args.run_id, options=options,
+                           interface=args.interface, channel=args.channel,
+                           bus_options=bus_options, duration=args.bridge_duration)
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from fleet.check import run_check
+
+    code, text = run_check(args.config, _overrides(args))
+    print(text)
+    return code
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fleet", description="Column formation control as a multi-process fleet over Zenoh")
@@ -202,6 +222,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--startup-timeout", type=float, default=60.0,
                    help="s to wait for the world (and the follower) to subscribe")
     p.set_defaults(func=cmd_robot)
+
+    p = sub.add_parser("can-bridge", help="bridge one robot's CAN frames between Zenoh and a "
+                                          "python-can bus (socketcan on a real robot)")
+    _scenario_args(p)
+    _zenoh_args(p)
+    p.add_argument("--id", type=int, required=True, help="the robot whose frames to bridge")
+    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
+    p.add_argument("--interface", default="socketcan",
+                   help="python-can interface: socketcan, virtual, udp_multicast, ...")
+    p.add_argument("--channel", default="can0", help="python-can channel, e.g. can0")
+    p.add_argument("--bus-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="extra python-can Bus argument, e.g. port=43117 or bitrate=500000")
+    p.add_argument("--bridge-duration", type=float, help="stop after this many seconds")
+    p.set_defaults(func=cmd_can_bridge)
+
+    p = sub.add_parser("check", help="pre-flight check: Theorem 1 per pair, the head's "
+                                     "trajectory, a predicted run; non-zero on a violation")
+    p.add_argument("config", help="scenario YAML")
+    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--duration", type=float, help="override the duration, s")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), help="override the clock")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any config key")
+    p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("report", help="redraw the figures of a finished run")
     p.add_argument("run", help="run folder")

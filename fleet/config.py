@@ -94,6 +94,27 @@ class ControllerSpec:
 
 
 @dataclass(frozen=True)
+class WheelSpec:
+    """A differential drive: wheel-speed limit V (m/s at the rim), track L (m), radius r (m)."""
+
+    V: float
+    L: float
+    r: float = 0.1
+
+
+@dataclass(frozen=True)
+class CanSpec:
+    """Wheel commands as ODrive CAN Simple frames (docs/contract.md)."""
+
+    enabled: bool = False
+    watchdog_timeout: float = 0.2  # s without a valid Set_Input_Vel -> the wheel stops
+    lag_tau: float = 0.0  # s, first-order lag of the wheel velocity (0: none)
+    quantum: float = 0.0  # rev/s, velocity quantisation (0: none)
+    heartbeat_period: float = 0.1  # s
+    log: str = "candump"  # the run's CAN log: candump (.log) or blf
+
+
+@dataclass(frozen=True)
 class RobotSpec:
     id: int
     pose: tuple[float, float, float]
@@ -103,6 +124,8 @@ class RobotSpec:
     noise: NoiseSpec
     controller: ControllerSpec
     trajectory: dict[str, Any] | None  # head only
+    wheels: WheelSpec | None = None
+    can_nodes: tuple[int, int] = (0, 1)  # ODrive node ids of the left and right axes
 
 
 @dataclass(frozen=True)
@@ -142,6 +165,7 @@ class ScenarioConfig:
     feasibility: tuple[tuple[int, int, Feasibility], ...]
     safety: SafetySpec
     faults: FaultPlan
+    can: CanSpec
     raw: dict[str, Any] = field(repr=False)
 
     @property
@@ -170,6 +194,7 @@ class ScenarioConfig:
             "safety": {"max_reading_age": self.safety.max_reading_age,
                        "max_leader_age": self.safety.max_leader_age},
             "faults": copy.deepcopy(self.raw.get("faults") or {}),
+            "can": dict(vars(self.can)),
             "robots": [_robot_mapping(r) for r in self.robots],
         }
 
@@ -183,6 +208,9 @@ def _robot_mapping(robot: RobotSpec) -> dict[str, Any]:
                              "k2": robot.controller.k2}
     if robot.trajectory is not None:
         out["trajectory"] = robot.trajectory
+    if robot.wheels is not None:
+        out["wheels"] = dict(vars(robot.wheels))
+        out["can"] = {"left": robot.can_nodes[0], "right": robot.can_nodes[1]}
     return out
 
 
@@ -240,9 +268,9 @@ class _Reader:
         return tuple(value)
 
 
-ROBOT_KEYS = {"id", "pose", "a", "b", "wheels", "d", "noise", "controller", "trajectory"}
+ROBOT_KEYS = {"id", "pose", "a", "b", "wheels", "d", "noise", "controller", "trajectory", "can"}
 TOP_KEYS = {"name", "seed", "clock", "dt", "duration", "tick_timeout", "controller", "robots",
-            "zenoh", "allow_infeasible", "noise", "safety", "faults"}
+            "zenoh", "allow_infeasible", "noise", "safety", "faults", "can"}
 
 
 def _read_controller(rd: _Reader, value: Any, key: str, default: ControllerSpec) -> ControllerSpec:
@@ -267,6 +295,62 @@ def _read_noise(rd: _Reader, value: Any, key: str, default: NoiseSpec) -> NoiseS
                                  non_negative=True) for q in ("l", "psi", "beta")))
 
 
+def _read_wheels(rd: _Reader, spec: Mapping[str, Any], key: str) -> WheelSpec | None:
+    if "wheels" not in spec:
+        return None
+    wheels = rd.mapping(spec["wheels"], f"{key}.wheels")
+    rd.known(wheels, f"{key}.wheels", {"V", "L", "r"})
+    for needed in ("V", "L"):
+        if needed not in wheels:
+            raise rd.fail(f"{key}.wheels.{needed}", "missing")
+    return WheelSpec(rd.number(wheels["V"], f"{key}.wheels.V", positive=True),
+                     rd.number(wheels["L"], f"{key}.wheels.L", positive=True),
+                     rd.number(wheels.get("r", 0.1), f"{key}.wheels.r", positive=True))
+
+
+def _read_can_nodes(rd: _Reader, spec: Mapping[str, Any], key: str, robot_id: int
+                    ) -> tuple[int, int]:
+    nodes = rd.mapping(spec.get("can"), f"{key}.can")
+    rd.known(nodes, f"{key}.can", {"left", "right"})
+    default = (2 * (robot_id - 1), 2 * (robot_id - 1) + 1)
+    out = []
+    for side, fallback in zip(("left", "right"), default):
+        node = nodes.get(side, fallback)
+        if type(node) is not int or not 0 <= node <= 63:
+            raise rd.fail(f"{key}.can.{side}", f"must be an ODrive node id 0..63, got {node!r}")
+        out.append(node)
+    if out[0] == out[1]:
+        raise rd.fail(f"{key}.can.right", f"must differ from the left axis (both {out[0]})")
+    return out[0], out[1]
+
+
+def _read_can(rd: _Reader, value: Any, robots: tuple[RobotSpec, ...]) -> CanSpec:
+    spec = rd.mapping(value, "can")
+    rd.known(spec, "can", {"enabled", *vars(CanSpec()).keys()})
+    default = CanSpec()
+    enabled = spec.get("enabled", False)
+    if not isinstance(enabled, bool):
+        raise rd.fail("can.enabled", f"must be true or false, got {enabled!r}")
+    log = rd.choice(spec.get("log", default.log), "can.log", ("candump", "blf"))
+    can = CanSpec(enabled,
+                  rd.number(spec.get("watchdog_timeout", default.watchdog_timeout),
+                            "can.watchdog_timeout", positive=True),
+                  rd.number(spec.get("lag_tau", 0.0), "can.lag_tau", non_negative=True),
+                  rd.number(spec.get("quantum", 0.0), "can.quantum", non_negative=True),
+                  rd.number(spec.get("heartbeat_period", default.heartbeat_period),
+                            "can.heartbeat_period", positive=True),
+                  log)
+    if enabled:
+        for n, robot in enumerate(robots):
+            if robot.wheels is None:
+                raise rd.fail(f"robots[{n}].wheels", "missing: CAN needs every robot's wheels "
+                                                     "{V, L, r}")
+        nodes = [node for robot in robots for node in robot.can_nodes]
+        if len(set(nodes)) != len(nodes):
+            raise rd.fail("can", f"two axes share an ODrive node id: {nodes}")
+    return can
+
+
 def _read_constraint(rd: _Reader, spec: Mapping[str, Any], key: str) -> tuple[float, float]:
     if "a" in spec or "b" in spec:
         if not ("a" in spec and "b" in spec):
@@ -274,14 +358,9 @@ def _read_constraint(rd: _Reader, spec: Mapping[str, Any], key: str) -> tuple[fl
                           "missing: give both a and b, or wheels {V, L}")
         return (rd.number(spec["a"], f"{key}.a", positive=True),
                 rd.number(spec["b"], f"{key}.b", positive=True))
-    if "wheels" in spec:
-        wheels = rd.mapping(spec["wheels"], f"{key}.wheels")
-        rd.known(wheels, f"{key}.wheels", {"V", "L", "r"})
-        for needed in ("V", "L"):
-            if needed not in wheels:
-                raise rd.fail(f"{key}.wheels.{needed}", "missing")
-        return wheel_constraint(rd.number(wheels["V"], f"{key}.wheels.V", positive=True),
-                                rd.number(wheels["L"], f"{key}.wheels.L", positive=True))
+    wheels = _read_wheels(rd, spec, key)
+    if wheels is not None:
+        return wheel_constraint(wheels.V, wheels.L)
     raise rd.fail(f"{key}.a", "missing: every robot needs its constraint (a, b) or wheels {V, L}")
 
 
@@ -349,6 +428,8 @@ def _read_robot(rd: _Reader, value: Any, n: int, defaults: tuple[ControllerSpec,
         controller=_read_controller(rd, spec.get("controller"), f"{key}.controller", defaults[0]),
         trajectory=_read_trajectory(rd, spec.get("trajectory"), f"{key}.trajectory")
         if is_head else None,
+        wheels=_read_wheels(rd, spec, key),
+        can_nodes=_read_can_nodes(rd, spec, key, robot_id),
     )
 
 
@@ -444,6 +525,7 @@ def parse_config(raw: Any, source: str = "<config>", *,
         allow_infeasible=allow, feasibility=feasibility,
         safety=_read_safety(rd, top.get("safety")),
         faults=_read_faults(rd, top.get("faults"), len(robots)),
+        can=_read_can(rd, top.get("can"), robots),
         raw=copy.deepcopy(dict(top)),
     )
 

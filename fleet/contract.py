@@ -17,6 +17,7 @@ import msgpack
 SCHEMA_VERSION = 1
 ROOT = "fleet"
 MAX_ITEMS = 64  # data items in one message: more is a broken or hostile sender
+MAX_FRAME_BYTES = 80  # a packed CAN FD frame with its envelope fits well within this
 
 
 class MessageError(ValueError):
@@ -61,6 +62,17 @@ class Keys:
     def lead(self, robot: int) -> str:
         """Robot -> its follower: the command the robot applies, its follower's v_i."""
         return f"{self.prefix}/robot/{robot}/lead"
+
+    def can_tx(self, robot: int) -> str:
+        """Robot -> its motor drivers: CAN frames (Set_Input_Vel per wheel axis)."""
+        return f"{self.prefix}/robot/{robot}/can/tx"
+
+    def all_can_tx(self) -> str:
+        return f"{self.prefix}/robot/*/can/tx"
+
+    def can_rx(self, robot: int) -> str:
+        """Motor drivers -> robot: CAN frames (Heartbeat, Get_Encoder_Estimates)."""
+        return f"{self.prefix}/robot/{robot}/can/rx"
 
     def stats(self, robot: int) -> str:
         """Robot -> world: the robot's link counters, at the end of a run."""
@@ -139,6 +151,17 @@ class CommandMsg:
 
 
 @dataclass(frozen=True)
+class CanMsg:
+    """CAN frames on ``robot/<id>/can/tx`` (robot -> drivers) or ``.../can/rx`` (drivers ->
+    robot), each frame in the compact binary form of `fleet.can_codec.pack_frame`."""
+
+    tick: int
+    t: float
+    frames: tuple[bytes, ...]
+    sent: tuple[float, float] | None = None  # tx only: (v, w) as sent, for recording
+
+
+@dataclass(frozen=True)
 class ControlMsg:
     kind: str  # "end": the run is over, send stats
     tick: int
@@ -159,6 +182,30 @@ def encode_command(msg: CommandMsg) -> bytes:
     if msg.sent is not None:
         body["sent"] = list(msg.sent)
     return _pack(body)
+
+
+def encode_can(msg: CanMsg) -> bytes:
+    body: dict[str, Any] = {"tick": msg.tick, "t": msg.t, "frames": list(msg.frames)}
+    if msg.sent is not None:
+        body["sent"] = list(msg.sent)
+    return _pack(body)
+
+
+def decode_can(topic: str, payload: bytes) -> CanMsg:
+    """The envelope only: each frame is checked by the driver that takes it."""
+    body = _unpack(topic, payload)
+    frames = body.get("frames")
+    if not isinstance(frames, list) or len(frames) > MAX_ITEMS or not all(
+            isinstance(f, bytes) and len(f) <= MAX_FRAME_BYTES for f in frames):
+        raise MessageError(topic, "frames", f"expected a list of at most {MAX_ITEMS} byte "
+                                            "strings")
+    sent = body.get("sent")
+    if sent is not None:
+        if not isinstance(sent, list) or len(sent) != 2:
+            raise MessageError(topic, "sent", f"expected [v, w], got {sent!r}")
+        sent = (_finite(topic, sent[0], "sent[0]"), _finite(topic, sent[1], "sent[1]"))
+    return CanMsg(_int(topic, body.get("tick"), "tick"), _finite(topic, body.get("t"), "t"),
+                  tuple(frames), sent)
 
 
 def encode_control(msg: ControlMsg) -> bytes:
@@ -283,3 +330,11 @@ def command_link(robot: int) -> str:
 
 def lead_link(leader: int, follower: int) -> str:
     return f"lead/{leader}->{follower}"
+
+
+def can_tx_link(robot: int) -> str:
+    return f"can/{robot}"
+
+
+def can_rx_link(robot: int) -> str:
+    return f"can/{robot}/rx"

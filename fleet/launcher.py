@@ -163,7 +163,7 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
         for robot in config.robots:
             start_robot(robot.id)
         while True:
-            world_exit = _follow_world(world, fleet, bar, start_robot, scheduled)
+            world_exit = _follow_world(world, bar, start_robot)
             if world_exit == -signal.SIGKILL and world_restarts:
                 fault = world_restarts.pop(0)
                 # The world is the clock: while it is down no simulated time passes, so
@@ -198,8 +198,7 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     return RunResult(code, out_dir, summary, failures)
 
 
-def _follow_world(world: Child, fleet: Fleet, bar: Any, start_robot: Any,
-                  scheduled: set[str]) -> int | None:
+def _follow_world(world: Child, bar: Any, start_robot: Any) -> int | None:
     """Read the world's progress and requests until it exits; returns its exit code."""
     lines: queue.SimpleQueue = queue.SimpleQueue()
     threading.Thread(target=_pump_lines, args=(world.process.stdout, lines),
@@ -221,11 +220,6 @@ def _follow_world(world: Child, fleet: Fleet, bar: Any, start_robot: Any,
                 bar.refresh()
             if message.get("request") == "start":
                 start_robot(int(message["robot"]))
-        crashed = [c for c in fleet.children[1:] if c.process.poll() not in (None, 0)
-                   and not (c.name in scheduled and c.process.returncode == -signal.SIGKILL)
-                   and c.name.startswith("robot") and c is fleet.latest(c.name)]
-        if crashed:
-            break  # a robot crashed unscheduled: the world notices too, but stop now
     try:
         return world.process.wait(timeout=ROBOT_EXIT_GRACE_S + STOP_GRACE_S)
     except subprocess.TimeoutExpired:

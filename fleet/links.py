@@ -69,12 +69,17 @@ class OutLink:
 
     def send(self, item: Any, now: float, envelope: Callable[[tuple[Any, ...]], bytes]) -> None:
         """Offer `item` (None: nothing new) at time `now`, publish what is due now."""
-        if item is not None:
-            self._counters.add(self.name, "sent")
+        self.send_all(() if item is None else (item,), now, envelope)
+
+    def send_all(self, items: tuple[Any, ...], now: float,
+                 envelope: Callable[[tuple[Any, ...]], bytes]) -> None:
+        """Offer several items at `now` (CAN frames of one tick), publish what is due."""
+        if items:
+            self._counters.add(self.name, "sent", len(items))
         if self.fault is None:
-            due: tuple[Any, ...] = () if item is None else (item,)
+            due = items
         else:
-            if item is not None:
+            for item in items:
                 self.fault.offer(item, now)
             due = tuple(self.fault.due(now))
         self._publisher.put(envelope(due))

@@ -21,6 +21,7 @@ import yaml
 from fleet.config import ScenarioConfig
 
 STATES_HEADER = ["t", "robot", "x", "y", "theta", "v", "w"]
+COMMANDS_HEADER = ["t", "robot", "v", "w"]
 ERRORS_HEADER = ["t", "leader", "follower", "x_err", "y_err", "E", "ellipse"]
 SETTLE_THRESHOLD = 0.05  # m: the summary's "time E first stays below" level
 LATE_WINDOW_START = 20.0  # s: the summary's "largest E after" instant
@@ -91,6 +92,7 @@ class RunRecorder:
             t_last = None if last is None else last[0] * self.config.dt
             _truncate_after(self.out_dir / "states.csv", STATES_HEADER, t_last)
             _truncate_after(self.out_dir / "errors.csv", ERRORS_HEADER, t_last)
+            _truncate_after(self.out_dir / "commands.csv", COMMANDS_HEADER, t_last)
             self._replay_errors()
         else:
             (self.out_dir / "config.yaml").write_text(
@@ -98,12 +100,15 @@ class RunRecorder:
         mode = "a" if resuming else "w"
         self._states_file = open(self.out_dir / "states.csv", mode, newline="")
         self._errors_file = open(self.out_dir / "errors.csv", mode, newline="")
-        self._files = [self._states_file, self._errors_file]
+        self._commands_file = open(self.out_dir / "commands.csv", mode, newline="")
+        self._files = [self._states_file, self._errors_file, self._commands_file]
         self._states = csv.writer(self._states_file)
         self._errors = csv.writer(self._errors_file)
+        self._commands = csv.writer(self._commands_file)
         if not resuming:
             self._states.writerow(STATES_HEADER)
             self._errors.writerow(ERRORS_HEADER)
+            self._commands.writerow(COMMANDS_HEADER)
         return self
 
     def _replay_errors(self) -> None:
@@ -121,10 +126,13 @@ class RunRecorder:
         self.close()
 
     def record_tick(self, t: float, poses: np.ndarray, applied: Mapping[int, tuple[float, float]],
-                    errors: tuple[np.ndarray, np.ndarray], ellipses: Mapping[int, float]) -> None:
-        """One tick: poses (N, 3) at t, the applied commands, the pairs' errors and the
-        ellipse value of each follower's command as sent."""
+                    errors: tuple[np.ndarray, np.ndarray], ellipses: Mapping[int, float],
+                    sent: Mapping[int, tuple[float, float]] | None = None) -> None:
+        """One tick: poses (N, 3) at t, the applied commands, the pairs' errors, the
+        ellipse value of each follower's command as sent, and the commands as sent."""
         t = round(t, 9)
+        for robot, (v, w) in sorted((sent or {}).items()):
+            self._commands.writerow([t, robot, v, w])
         for n, robot in enumerate(self.config.robots):
             v, w = applied[robot.id]
             self._states.writerow([t, robot.id, *poses[n].tolist(), v, w])

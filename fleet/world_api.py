@@ -9,7 +9,9 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
+from typing import Any
 
+import can
 import numpy as np
 
 from fleet.contract import Reading
@@ -34,6 +36,23 @@ class WorldBackend(ABC):
     def truth(self) -> np.ndarray | None:
         """Ground-truth poses (N, 3) if the world knows them (a simulator does)."""
         return None
+
+    def deliver_frames(self, robot: int, frames: list[can.Message], now: float
+                       ) -> list[str | None]:
+        """CAN frames for a robot's motor drivers; per frame None (taken) or why refused.
+
+        A world with CAN wheels overrides this and `driver_frames`; its `actuate` then moves
+        those robots by what their drivers apply, not by the (v, w) it is given.
+        """
+        raise NotImplementedError(f"{type(self).__name__} has no CAN motor drivers")
+
+    def driver_frames(self, robot: int, now: float) -> list[can.Message]:
+        """Frames the robot's drivers send now (heartbeat, encoder estimates)."""
+        raise NotImplementedError(f"{type(self).__name__} has no CAN motor drivers")
+
+    def wheel_report(self) -> Mapping[int, dict[str, Any]]:
+        """Per robot: largest |wheel speed| / V, refusals by reason, watchdog trips."""
+        return {}
 
     def restore(self, poses: np.ndarray) -> None:
         """Resume from recorded poses after a world restart; a world that cannot says so."""

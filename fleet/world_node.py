@@ -31,8 +31,10 @@ from typing import Any, TextIO
 import numpy as np
 import zenoh
 
+from fleet.can_codec import FrameError, pack_frame, unpack_frame
 from fleet.config import ScenarioConfig
 from fleet.contract import (
+    CanMsg,
     Command,
     CommandMsg,
     ControlMsg,
@@ -40,9 +42,13 @@ from fleet.contract import (
     MessageError,
     Reading,
     SensorMsg,
+    can_rx_link,
+    can_tx_link,
     command_link,
+    decode_can,
     decode_command,
     decode_stats,
+    encode_can,
     encode_control,
     encode_sensor,
     newest,
@@ -113,6 +119,7 @@ class WorldNode:
         self.robot_stats: dict[int, dict[str, dict[str, int]]] = {}
         self.robot_errors: dict[int, str] = {}
         self.running = False
+        self.lost: list[str] = []  # unscheduled robot deaths
         self.tick = 0
         self.first_tick = 0
         self.held = {r: Command(-1, -math.inf, 0.0, 0.0) for r in self.robot_ids}
@@ -149,8 +156,8 @@ class WorldNode:
         kind, key, payload = item
         if kind == "stop":
             raise RunStopped(key)
-        if kind == "cmd":
-            self._handle_command(key, payload, pending)
+        if kind in ("cmd", "can"):
+            self._handle_command(kind, key, payload, pending)
         elif kind in ("joined", "left"):
             self._handle_liveliness(kind, key)
         elif kind in ("matched", "unmatched"):
@@ -164,21 +171,25 @@ class WorldNode:
             self.robot_stats[robot] = links
             self.robot_errors[robot] = last_error
 
-    def _handle_command(self, key: str, payload: bytes, pending: dict[int, CommandMsg] | None
-                        ) -> None:
+    def _handle_command(self, kind: str, key: str, payload: bytes,
+                        pending: dict[int, CommandMsg | CanMsg] | None) -> None:
+        """A robot's answer to a tick: (v, w) commands, or CAN frames for its drivers."""
         robot = 0  # a key without a robot id is counted on link cmd/0
+        link_of = can_tx_link if kind == "can" else command_link
         try:
             robot = self.keys.robot_of(key)
             if robot not in self.robot_ids:
                 raise MessageError(key, "key", f"robot {robot} is not in this run")
-            msg = decode_command(key, payload)
+            msg: CommandMsg | CanMsg = (decode_can if kind == "can" else decode_command)(
+                key, payload)
         except MessageError as exc:
-            self.counters.add(command_link(robot), "invalid")
+            self.counters.add(link_of(robot), "invalid")
             self.stats.last_error[robot] = str(exc)
             log.warning("dropped invalid command: %s", exc)
             return
-        link = command_link(robot)
-        self.counters.add(link, "received", len(msg.commands))
+        link = link_of(robot)
+        self.counters.add(link, "received",
+                          len(msg.frames if isinstance(msg, CanMsg) else msg.commands))
         self.stats.last_command_tick[robot] = msg.tick
         if pending is None or msg.tick < self.tick:
             self.counters.add(link, "late")
@@ -204,14 +215,16 @@ class WorldNode:
         self.matched.discard(robot)
         if not self.running or robot not in self.robot_ids:
             return
-        if any(f.robot_id == robot and f.kill_at - EPS_T <= t < f.down_until
-               for f in self.robot_faults):
-            self.active.discard(robot)
-            # A dead robot stands where it died: its wheels get no more commands.
-            self.held[robot] = Command(self.tick, t, 0.0, 0.0)
-            self.event(t, "robot_killed", f"robot:{robot}")
-        else:
-            raise RobotLost(f"robot {robot} left at t={t:.3f} s (tick {self.tick})")
+        scheduled = any(f.robot_id == robot and f.kill_at - EPS_T <= t < f.down_until
+                        for f in self.robot_faults)
+        self.active.discard(robot)
+        # A dead robot's wheels get no more commands: it stands where it died.
+        self.held[robot] = Command(self.tick, t, 0.0, 0.0)
+        self.event(t, "robot_killed" if scheduled else "robot_lost", f"robot:{robot}")
+        if not scheduled:
+            # The run goes on without it, as a real column would, and ends in error.
+            self.lost.append(f"robot {robot} left at t={t:.3f} s (tick {self.tick})")
+            log.error("robot %d lost at t=%.3f s: going on without it", robot, t)
 
     def _wait(self, until: Callable[[], bool], timeout: float,
               pending: dict[int, CommandMsg] | None = None) -> bool:
@@ -267,6 +280,16 @@ class WorldNode:
             self._events_file = enter(open(self.out_dir / "events.jsonl",
                                            "a" if self.resume else "w"))
             enter(session.declare_subscriber(self.keys.all_commands(), self._push("cmd")))
+            self.can_rx: dict[int, OutLink] = {}
+            if self.config.can.enabled:
+                enter(session.declare_subscriber(self.keys.all_can_tx(), self._push("can")))
+                for robot in self.robot_ids:
+                    name = can_rx_link(robot)
+                    self.can_rx[robot] = OutLink(
+                        name, enter(session.declare_publisher(self.keys.can_rx(robot))),
+                        self.counters, self.config.faults.build_link(name, self.config.seed))
+                self.can_log = enter(_open_can_log(self.out_dir, self.config.can.log,
+                                                   self.resume))
             enter(session.declare_subscriber(self.keys.all_stats(), self._push("stats")))
             enter(session.liveliness().declare_subscriber(
                 self.keys.alive_robots(), self._on_alive, history=True))
@@ -311,6 +334,8 @@ class WorldNode:
             except RobotLost as exc:
                 outcome, error = "robot_lost", str(exc)
             finally:
+                if self.lost and outcome == "completed":
+                    outcome, error = "robot_lost", "; ".join(self.lost)
                 self.running = False
                 sim_wall = time.monotonic() - t_sim
             reporting = everyone & self.alive  # those alive now answer at once
@@ -417,24 +442,60 @@ class WorldNode:
             return None
         return Reading(reading.tick, reading.t, max(0.0, out[0]), out[1], out[2])
 
-    def _step(self, pending: dict[int, CommandMsg], t: float, recorder: RunRecorder) -> None:
+    def _step(self, pending: dict[int, CommandMsg | CanMsg], t: float,
+              recorder: RunRecorder) -> None:
         ellipses: dict[int, float] = {}
+        sent: dict[int, tuple[float, float]] = {}
         for robot, msg in pending.items():
-            fresh = newest(msg.commands)
-            if fresh is not None and fresh.t >= self.held[robot].t:
-                self.held[robot] = fresh
+            if isinstance(msg, CanMsg):
+                self._deliver_frames(robot, msg, t)
+            else:
+                fresh = newest(msg.commands)
+                if fresh is not None and fresh.t >= self.held[robot].t:
+                    self.held[robot] = fresh
             if msg.sent is not None:
                 spec = self.config.robot(robot)
+                sent[robot] = msg.sent
                 ellipses[robot] = ellipse_value(msg.sent[0], msg.sent[1], spec.a, spec.b)
         poses = self.backend.truth()
         applied = self.backend.actuate({r: (c.v, c.w) for r, c in self.held.items()},
                                        self.config.dt)
+        self._publish_driver_frames(self.tick, t + self.config.dt)
         if poses is not None:
             errors = formation_errors_truth(poses, self._leaders, self._followers, self._d)
             recorder.record_tick(t, poses, applied, errors,
-                                 {r: ellipses.get(r, math.nan) for r in self.robot_ids})
+                                 {r: ellipses.get(r, math.nan) for r in self.robot_ids}, sent)
         if self.tick % 50 == 0 or self.tick == self.config.n_ticks - 1:
             self._tell_launcher({"tick": self.tick + 1, "ticks": self.config.n_ticks})
+
+    def _deliver_frames(self, robot: int, msg: CanMsg, t: float) -> None:
+        """Frames a robot sent, as its motor drivers take them; refusals are counted."""
+        link = can_tx_link(robot)
+        frames = []
+        for raw in msg.frames:
+            try:
+                frame = unpack_frame(raw)
+            except FrameError as exc:
+                self.counters.add(link, f"refused_{exc.reason}")
+                continue
+            frame.channel = f"robot{robot}"
+            frames.append(frame)
+            self.can_log.on_message_received(frame)
+        for reason in self.backend.deliver_frames(robot, frames, t):
+            if reason is not None and reason != "other_node":
+                self.counters.add(link, f"refused_{reason}")
+
+    def _publish_driver_frames(self, tick: int, t: float) -> None:
+        """Heartbeats and encoder estimates due from every robot's drivers."""
+        for robot, out in self.can_rx.items():
+            frames = self.backend.driver_frames(robot, t)
+            for frame in frames:
+                frame.channel = f"robot{robot}"
+                self.can_log.on_message_received(frame)
+            out.send_all(tuple(pack_frame(f) for f in frames), t,
+                         lambda due: encode_can(CanMsg(tick, t, due)))
+        if self.can_rx:
+            self.can_log.flush()
 
     def _summary(self, outcome: str, error: str | None, startup: float, sim_wall: float,
                  sensors: dict[int, OutLink]) -> dict[str, Any]:
@@ -462,6 +523,7 @@ class WorldNode:
                 "missing_commands": {str(k): v for k, v in self.stats.missing_commands.items()},
                 "last_errors": {str(k): v for k, v in self.stats.last_error.items()},
                 "sensor_faults": sensor_stats,
+                "wheels": {str(k): v for k, v in self.backend.wheel_report().items()},
             },
             "robot_errors": {str(k): v for k, v in self.robot_errors.items() if v},
         }
@@ -483,3 +545,33 @@ def main(config: ScenarioConfig, *, run_id: str, out_dir: Path, options: Session
             return node.run(session, startup_timeout)
     finally:
         backend.close()
+
+
+class _CanLog(contextlib.AbstractContextManager):
+    """Every frame of the run in a standard CAN log (python-can's writers), flushed per
+    tick so that a crash leaves a readable file."""
+
+    def __init__(self, path: Path, append: bool) -> None:
+        import can
+
+        self.path = path
+        self.writer = can.Logger(str(path), append=append)
+
+    def on_message_received(self, frame: Any) -> None:
+        self.writer.on_message_received(frame)
+
+    def flush(self) -> None:
+        file = getattr(self.writer, "file", None)
+        if file is not None and not file.closed:
+            file.flush()
+
+    def __exit__(self, *exc: object) -> None:
+        self.writer.stop()
+
+
+def _open_can_log(out_dir: Path, kind: str, append: bool) -> _CanLog:
+    # BLF cannot be appended to; a resumed world writes a second BLF file.
+    if kind == "blf":
+        name = "can-resumed.blf" if append else "can.blf"
+        return _CanLog(out_dir / name, False)
+    return _CanLog(out_dir / "can.log", append)

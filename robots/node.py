@@ -27,18 +27,33 @@ from collections.abc import Callable
 
 import zenoh
 
+from fleet.can_codec import (
+    CMD_HEARTBEAT,
+    FrameError,
+    decode_frame,
+    encode_set_input_vel,
+    pack_frame,
+    rad_s_to_rev_s,
+    unpack_frame,
+    wheel_speeds,
+)
 from fleet.config import SafetySpec, ScenarioConfig
 from fleet.contract import (
+    CanMsg,
     Command,
     CommandMsg,
     Keys,
     MessageError,
     Reading,
     SensorMsg,
+    can_rx_link,
+    can_tx_link,
     command_link,
+    decode_can,
     decode_command,
     decode_control,
     decode_sensor,
+    encode_can,
     encode_command,
     encode_stats,
     lead_link,
@@ -87,6 +102,8 @@ class RobotNode:
         self.last_error = ""
         self.stopped_for_silence = False
         self.done = False
+        self.use_can = config.can.enabled
+        self.axis_errors: dict[int, int] = {}  # node id -> last axis_error of its heartbeat
 
     def _push(self, kind: str) -> Callable[[zenoh.Sample], None]:
         def callback(sample: zenoh.Sample) -> None:
@@ -132,9 +149,23 @@ class RobotNode:
         if self.has_follower:  # first down the column: the follower waits on it
             self.lead_out.send(command, t, lambda due: encode_command(
                 CommandMsg(tick, t, due)))
-        self.cmd_out.send(command, t, lambda due: encode_command(
-            CommandMsg(tick, t, due, (v, w))))
+        if self.use_can:
+            self.cmd_out.send_all(self.wheel_frames(v, w, t), t, lambda due: encode_can(
+                CanMsg(tick, t, due, (v, w))))
+        else:
+            self.cmd_out.send(command, t, lambda due: encode_command(
+                CommandMsg(tick, t, due, (v, w))))
         self.last_tick, self.last_t = tick, t
+
+    def wheel_frames(self, v: float, w: float, t: float) -> tuple[bytes, ...]:
+        """(v, w) as the two Set_Input_Vel frames a differential drive's axes take."""
+        wheels = self.spec.wheels
+        if wheels is None:
+            raise ValueError(f"robot {self.id}: CAN needs its wheels {{V, L, r}}")
+        omega_l, omega_r = wheel_speeds(v, w, wheels.r, wheels.L)
+        left, right = self.spec.can_nodes
+        return (pack_frame(encode_set_input_vel(left, rad_s_to_rev_s(omega_l), timestamp=t)),
+                pack_frame(encode_set_input_vel(right, rad_s_to_rev_s(omega_r), timestamp=t)))
 
     def _try_lockstep(self) -> None:
         """Answer the oldest buffered tick once its leader's lead is in (if expected)."""
@@ -168,6 +199,8 @@ class RobotNode:
             self._handle_sensor(key, payload)
         elif kind == "lead":
             self._handle_lead(key, payload)
+        elif kind == "can_rx":
+            self._handle_can_rx(key, payload)
         elif kind in ("leader_joined", "leader_left"):
             log.info("robot %d: leader %d %s", self.id, self.leader, kind.split("_")[1])
             if kind == "leader_left" and self.config.clock == "lockstep":
@@ -224,6 +257,31 @@ class RobotNode:
             self.lead_ticks.add(msg.tick)
             self._try_lockstep()
 
+    def _handle_can_rx(self, key: str, payload: bytes) -> None:
+        """Heartbeats and encoder estimates from the robot's motor drivers."""
+        link = can_rx_link(self.id)
+        try:
+            msg = decode_can(key, payload)
+        except MessageError as exc:
+            self.counters.add(link, "invalid")
+            log.warning("dropped invalid driver frames: %s", exc)
+            return
+        for raw in msg.frames:
+            try:
+                frame = decode_frame(unpack_frame(raw))
+            except FrameError as exc:
+                self.counters.add(link, "invalid")
+                self.last_error = f"{key}: driver frame refused ({exc.reason})"
+                continue
+            self.counters.add(link, "received")
+            if frame.cmd_id == CMD_HEARTBEAT:
+                error = int(frame.signals["Axis_Error"])
+                if self.axis_errors.get(frame.node_id, 0) != error:
+                    log.warning("robot %d: axis %d heartbeat: axis_error 0x%x, state %s at "
+                                "t=%.3f s", self.id, frame.node_id, error,
+                                frame.signals["Axis_State"], msg.t)
+                self.axis_errors[frame.node_id] = error
+
     def _on_silence(self) -> None:
         """No message for max_reading_age of wall time: command a stop, once, and say so."""
         if self.last_tick >= 0 and not self.stopped_for_silence:
@@ -232,8 +290,13 @@ class RobotNode:
             # Straight to the wheels, past the link's faults and not to the follower: a
             # robot's own stop must not change what the fault draws or the follower see.
             stop = Command(self.last_tick, self.last_t, 0.0, 0.0)
-            self.cmd_out.send_unfaulted(encode_command(
-                CommandMsg(self.last_tick, self.last_t, (stop,), (0.0, 0.0))))
+            if self.use_can:
+                payload = encode_can(CanMsg(self.last_tick, self.last_t,
+                                            self.wheel_frames(0.0, 0.0, self.last_t), (0.0, 0.0)))
+            else:
+                payload = encode_command(CommandMsg(self.last_tick, self.last_t, (stop,),
+                                                    (0.0, 0.0)))
+            self.cmd_out.send_unfaulted(payload)
             self.stopped_for_silence = True
 
     # --- the run -------------------------------------------------------------------------
@@ -250,9 +313,12 @@ class RobotNode:
                 enter(session.liveliness().declare_subscriber(
                     keys.alive_robot(self.leader), self._on_leader_alive))
             wanted = {"cmd"}
-            cmd_pub = enter(session.declare_publisher(keys.command(self.id)))
+            if self.use_can:
+                enter(session.declare_subscriber(keys.can_rx(self.id), self._push("can_rx")))
+            cmd_pub = enter(session.declare_publisher(
+                keys.can_tx(self.id) if self.use_can else keys.command(self.id)))
             enter(cmd_pub.declare_matching_listener(self._on_match("cmd")))
-            name = command_link(self.id)
+            name = can_tx_link(self.id) if self.use_can else command_link(self.id)
             self.cmd_out = OutLink(name, cmd_pub, self.counters,
                                    self.config.faults.build_link(name, seed))
             if self.has_follower:

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
+import can
 import numpy as np
 
-from fleet.config import ScenarioConfig
+from fleet.can_codec import rad_s_to_rev_s
+from fleet.config import RobotSpec, ScenarioConfig
 from fleet.contract import Reading
 from fleet.faults import rng_for
 from fleet.world_api import WorldBackend
@@ -16,6 +19,7 @@ from sim_world.kinematics import (
     saturate_to_ellipse,
     unicycle_step,
 )
+from sim_world.motor_driver import DifferentialDrive, DriverConfig, MotorDriver
 
 
 class SimWorld(WorldBackend):
@@ -33,8 +37,11 @@ class SimWorld(WorldBackend):
         self.noisy = bool(self.noise_std.any())
         self.rng = rng_for(config.seed, "sensor-noise")
         self.saturation_counts = np.zeros(len(robots), dtype=int)
+        self.t = 0.0
+        self.drives = {r.id: _drive(r, config) for r in robots} if config.can.enabled else {}
 
     def sense(self, tick: int, t: float) -> dict[int, Reading | None]:
+        self.t = t
         true = relative_measurements(self.poses, self.leaders, self.followers)
         l_ij, psi, beta = noisy_measurements(self.rng, true, self.noise_std) if self.noisy else true
         readings: dict[int, Reading | None] = {self.robot_ids[0]: None}
@@ -49,15 +56,52 @@ class SimWorld(WorldBackend):
 
     def actuate(self, commands: Mapping[int, tuple[float, float]], dt: float
                 ) -> dict[int, tuple[float, float]]:
-        v = np.array([commands[r][0] for r in self.robot_ids])
-        w = np.array([commands[r][1] for r in self.robot_ids])
-        v, w, cut = saturate_to_ellipse(v, w, self.a, self.b)
-        self.saturation_counts += cut
+        if self.drives:
+            # The wheels' limit V is the physical one: the drivers saturate, not the ellipse.
+            body = [self.drives[r].advance(self.t, dt) for r in self.robot_ids]
+            v = np.array([b[0] for b in body])
+            w = np.array([b[1] for b in body])
+        else:
+            v = np.array([commands[r][0] for r in self.robot_ids])
+            w = np.array([commands[r][1] for r in self.robot_ids])
+            v, w, cut = saturate_to_ellipse(v, w, self.a, self.b)
+            self.saturation_counts += cut
         self.poses = unicycle_step(self.poses, v, w, dt)
         return {r: (float(v[n]), float(w[n])) for n, r in enumerate(self.robot_ids)}
+
+    def deliver_frames(self, robot: int, frames: list[can.Message], now: float
+                       ) -> list[str | None]:
+        drive = self.drives[robot]
+        return [drive.handle(frame, now) for frame in frames]
+
+    def driver_frames(self, robot: int, now: float) -> list[can.Message]:
+        return self.drives[robot].due_frames(now)
+
+    def wheel_report(self) -> dict[int, dict[str, Any]]:
+        return {r: {"max_wheel_speed_over_V": d.max_wheel_ratio,
+                    "saturations": d.saturations, "accepted": d.accepted,
+                    "rejected": dict(d.rejected),
+                    "watchdog_trips": d.left.watchdog_trips + d.right.watchdog_trips}
+                for r, d in self.drives.items()}
 
     def truth(self) -> np.ndarray:
         return self.poses.copy()
 
     def saturations(self) -> dict[int, int]:
+        if self.drives:
+            return {r: d.saturations for r, d in self.drives.items()}
         return {r: int(self.saturation_counts[n]) for n, r in enumerate(self.robot_ids)}
+
+
+def _drive(robot: RobotSpec, config: ScenarioConfig) -> DifferentialDrive:
+    """The two ODrive axes of one robot, as configured."""
+    wheels = robot.wheels
+    if wheels is None:
+        raise ValueError(f"robot {robot.id}: CAN needs its wheels {{V, L, r}}")
+    limit = rad_s_to_rev_s(wheels.V / wheels.r)
+    axes = [MotorDriver(DriverConfig(node_id=node, vel_limit_rev_s=limit,
+                                     watchdog_timeout=config.can.watchdog_timeout,
+                                     lag_tau=config.can.lag_tau, quantum_rev_s=config.can.quantum,
+                                     heartbeat_period=config.can.heartbeat_period))
+            for node in robot.can_nodes]
+    return DifferentialDrive(axes[0], axes[1], wheels.r, wheels.L)

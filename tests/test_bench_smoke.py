@@ -24,7 +24,7 @@ def test_bench_quick_writes_positive_figures(tmp_path: Path) -> None:
     assert result.returncode == 0, result.stderr[-3000:] + result.stdout[-3000:]
     assert "lockstep tick" in result.stdout
     data = json.loads(out.read_text())
-    assert {"meta", "lockstep", "paper", "world_step", "world_backend_tick",
+    assert {"meta", "lockstep", "paper", "world_step", "world_backend_tick", "costs",
             "realtime"} <= set(data)
     assert data["meta"]["quick"] is True
 
@@ -36,13 +36,16 @@ def test_bench_quick_writes_positive_figures(tmp_path: Path) -> None:
     assert _positive(row["ratio_fleet_over_floor_mean"])
 
     paper = data["paper"]
-    for key in ("total_s", "startup_s", "simulation_s", "ticks"):
+    for key in ("total_s", "startup_s", "simulation_s", "ticks", "figures_redraw_s"):
         assert _positive(paper[key]), (key, paper)
 
     (step,) = data["world_step"]
     for key in ("unicycle_step_s", "unicycle_floor_s", "unicycle_ratio",
                 "relative_measurements_s", "relative_floor_s", "relative_ratio"):
         assert _positive(step[key]), (key, step)
+
+    assert _positive(data["costs"]["robot_hop"]["floor_us"])
+    assert _positive(data["costs"]["thread_handoff"]["p50_us"])
 
     (rt,) = data["realtime"]
     assert _positive(rt["ticks"]) and _positive(rt["rss_per_robot_mib"])

@@ -154,10 +154,10 @@ def test_ctrl_c_stops_every_process_and_keeps_the_csvs(tmp_path: Path) -> None:
     assert summary["outcome"] == "stopped"
 
 
-def test_a_killed_robot_fails_the_run(tmp_path: Path) -> None:
+def test_a_killed_robot_fails_the_run_which_goes_on_without_it(tmp_path: Path) -> None:
     out = tmp_path / "crash"
     parent = subprocess.Popen(fleet_cmd("run", str(PAPER), "--out", str(out), "--quiet",
-                                        "--duration", "600", "--no-figures"),
+                                        "--duration", "40", "--no-figures"),
                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True)
     pids: list[int] = []
@@ -169,14 +169,19 @@ def test_a_killed_robot_fails_the_run(tmp_path: Path) -> None:
         robot2 = [p for p in pids if "--id\x002" in Path(f"/proc/{p}/cmdline").read_text()]
         assert len(robot2) == 1
         os.kill(robot2[0], signal.SIGKILL)
-        stdout, stderr = parent.communicate(timeout=30)
+        stdout, stderr = parent.communicate(timeout=120)
     finally:
         kill_all([parent.pid, *pids])
     assert parent.returncode == 1
     assert "robot-2 exited with -9" in stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["outcome"] == "robot_lost" and "robot 2 left" in summary["error"]
+    assert summary["ticks_completed"] == 4000  # the others went on to the end
     assert not any(is_running(p) for p in pids)
+    # The dead robot stands where it died.
+    rows = [r for r in read_rows(out / "states.csv") if r["robot"] == "2"]
+    assert (rows[-1]["x"], rows[-1]["y"]) == (rows[-2]["x"], rows[-2]["y"])
+    assert float(rows[-1]["v"]) == 0.0
 
 
 def test_a_broken_config_fails_before_any_process_starts(tmp_path: Path) -> None:

@@ -99,6 +99,7 @@ class RunData:
     pairs: dict[int, PairTrace]  # keyed by follower id: in a column each follower has one leader
     limits: dict[int, RobotLimits]
     summary: dict[str, Any] | None = field(default=None)
+    events: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def robot_ids(self) -> list[int]:
@@ -268,7 +269,44 @@ def load_run(run_dir: Path) -> RunData:
         pairs=pairs,
         limits=limits,
         summary=_load_summary(run_dir / SUMMARY_FILE),
+        events=load_events(run_dir / "events.jsonl"),
     )
+
+
+def load_events(path: Path) -> list[dict[str, Any]]:
+    """The run's events (faults and what they did); a cut last line is skipped."""
+    if not path.exists():
+        return []
+    events = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            event = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(event, dict) and isinstance(event.get("t"), (int, float)):
+            events.append(event)
+    return events
+
+
+def fault_spans(events: list[dict[str, Any]], t_end: float) -> list[tuple[float, float, str]]:
+    """(t_start, t_end, label) of every outage the events describe: a robot down between
+    its kill and its restart (or the end), a link partition, a world restart instant."""
+    spans = []
+    down: dict[str, float] = {}
+    for e in sorted(events, key=lambda e: e["t"]):
+        kind, target = e.get("kind"), str(e.get("target"))
+        if kind in ("robot_killed", "robot_lost"):
+            down[target] = e["t"]
+        elif kind == "robot_restarted" and target in down:
+            spans.append((down.pop(target), e["t"], f"{target} down"))
+        elif kind == "partition":
+            params = e.get("params") or {}
+            end = params.get("t_end", t_end)
+            spans.append((e["t"], min(float(end), t_end), f"{target} cut"))
+        elif kind == "world_killed":
+            spans.append((e["t"], e["t"], "world restarted"))
+    spans.extend((t, t_end, f"{target} down") for target, t in down.items())
+    return spans
 
 
 # --------------------------------------------------------------------------------------------
@@ -449,6 +487,17 @@ def _fig6_formation_errors(run: RunData, path: Path) -> Path:
         lin.set_ylim(bottom=0.0)
     else:
         _no_data(lin)
+    t_end = max((float(p.t[-1]) for p in run.pairs.values() if len(p.t)), default=0.0)
+    for n, (t0, t1, label) in enumerate(fault_spans(run.events, t_end)):
+        for ax in (lin, log):
+            if t1 > t0:
+                ax.axvspan(t0, t1, color="tab:red", alpha=0.12, lw=0,
+                           label=label if ax is lin and n < 6 else None)
+            else:
+                ax.axvline(t0, color="tab:red", ls="--", lw=1.0,
+                           label=label if ax is lin and n < 6 else None)
+    if lin.lines or lin.patches:
+        lin.legend(loc="best", fontsize=9)
     lin.set_ylabel("E (m)")
     log.set_ylabel("E (m), log scale")
     log.set_xlabel("t (s)")

@@ -240,3 +240,18 @@ def test_summarize_errors_never_settles_and_short_run(tmp_path: Path) -> None:
     # Cut inside the bump: the earlier dip below the threshold does not count.
     summary = summarize_errors(load_run(_write_run(tmp_path / "bump", t_end=5.5)))
     assert summary[3]["settling_time"] is None
+
+
+def test_fault_spans_from_events() -> None:
+    from fleet.report import fault_spans
+
+    events = [
+        {"t": 10.0, "kind": "robot_killed", "target": "robot:2"},
+        {"t": 12.0, "kind": "robot_restarted", "target": "robot:2"},
+        {"t": 3.0, "kind": "partition", "target": "cmd/3", "params": {"t_end": 4.0}},
+        {"t": 20.0, "kind": "robot_lost", "target": "robot:3"},
+        {"t": 8.0, "kind": "world_killed", "target": "world"},
+    ]
+    assert sorted(fault_spans(events, 30.0)) == [
+        (3.0, 4.0, "cmd/3 cut"), (8.0, 8.0, "world restarted"),
+        (10.0, 12.0, "robot:2 down"), (20.0, 30.0, "robot:3 down")]

@@ -98,7 +98,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     config, overrides = _load(args)
     result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
                        allow_infeasible=args.allow_infeasible,
-                       show_progress=not args.quiet)
+                       show_progress=not args.quiet, router=args.router)
     figures: list[Path] = []
     if result.summary is not None and not args.no_figures:
         from fleet.report import write_figures
@@ -181,6 +181,15 @@ def cmd_can_bridge(args: argparse.Namespace) -> int:
                            bus_options=bus_options, duration=args.bridge_duration)
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    from fleet import router
+
+    _die_with_parent()
+    listen = tuple(args.listen) or (() if args.zenoh_config else ("tcp/127.0.0.1:7447",))
+    options = SessionOptions("router", tuple(args.connect), listen, args.zenoh_config)
+    return router.main(options, ready=sys.stdout if args.ready else None)
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     from fleet.check import run_check
 
@@ -200,6 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="run folder (default runs/<name>-<time>)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip drawing the figures")
+    p.add_argument("--router", action="store_true",
+                   help="run a Zenoh router and every process as its client (no peer mesh)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("world", help="run the world process by hand")
@@ -236,6 +247,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="extra python-can Bus argument, e.g. port=43117 or bitrate=500000")
     p.add_argument("--bridge-duration", type=float, help="stop after this many seconds")
     p.set_defaults(func=cmd_can_bridge)
+
+    p = sub.add_parser("router", help="run a Zenoh router (clients of a fleet connect to it)")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on (default tcp/127.0.0.1:7447)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="another router to connect to")
+    p.add_argument("--zenoh-config", metavar="FILE",
+                   help="a Zenoh JSON5 config (authentication, access control, TLS)")
+    p.add_argument("--ready", action="store_true", help="print a JSON line once listening")
+    p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("check", help="pre-flight check: Theorem 1 per pair, the head's "
                                      "trajectory, a predicted run; non-zero on a violation")

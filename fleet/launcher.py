@@ -127,8 +127,8 @@ def _pump_lines(stream: IO[bytes], into: queue.SimpleQueue) -> None:
 
 def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
               overrides: Mapping[str, Any], allow_infeasible: bool, show_progress: bool = True,
-              extra_world_args: Sequence[str] = (), extra_robot_args: Sequence[str] = ()
-              ) -> RunResult:
+              extra_world_args: Sequence[str] = (), extra_robot_args: Sequence[str] = (),
+              router: bool = False) -> RunResult:
     """Run one scenario as a fleet of processes; returns when every process is gone."""
     from tqdm import tqdm
 
@@ -137,9 +137,19 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     run_id = new_run_id(config.name)
     endpoint = config.zenoh.world_endpoint or f"tcp/127.0.0.1:{free_loopback_port()}"
     common = _common_args(config_path, overrides, allow_infeasible, run_id)
-    world_args = ["world", *common, "--out", str(out_dir), "--listen", endpoint, "--progress",
-                  *extra_world_args]
     fleet = Fleet(out_dir)
+    through_router = router or config.zenoh.mode == "client"
+    if through_router and not config.zenoh.connect:
+        # Our own router on the run's endpoint; the world and the robots are its clients.
+        _start_router(fleet, endpoint)
+        world_net = ["--mode", "client", "--connect", endpoint]
+        robot_net = world_net
+    elif through_router:
+        world_net, robot_net = ["--mode", "client"], ["--mode", "client"]
+    else:
+        world_net, robot_net = ["--listen", endpoint], ["--connect", endpoint]
+    world_args = ["world", *common, "--out", str(out_dir), *world_net, "--progress",
+                  *extra_world_args]
     scheduled = {("world" if f.target == "world" else f"robot-{f.robot_id}")
                  for f in config.faults.processes}
     world_restarts = sorted((f for f in config.faults.processes
@@ -150,7 +160,7 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
 
     def start_robot(robot_id: int) -> None:
         fleet.start(f"robot-{robot_id}", ["robot", *common, "--id", str(robot_id),
-                                          "--connect", endpoint, *extra_robot_args])
+                                          *robot_net, *extra_robot_args])
 
     def on_term(signum: int, _frame: object) -> None:
         raise KeyboardInterrupt
@@ -196,6 +206,25 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     else:
         code = 0
     return RunResult(code, out_dir, summary, failures)
+
+
+ROUTER_READY_TIMEOUT_S = 20.0
+
+
+def _start_router(fleet: Fleet, endpoint: str) -> Child:
+    """Start `fleet router` and wait for its ready line, so no client connects too early."""
+    router = fleet.start("router", ["router", "--listen", endpoint, "--ready"],
+                         stdout=subprocess.PIPE)
+    lines: queue.SimpleQueue = queue.SimpleQueue()
+    threading.Thread(target=_pump_lines, args=(router.process.stdout, lines),
+                     daemon=True).start()
+    try:
+        line = lines.get(timeout=ROUTER_READY_TIMEOUT_S)
+    except queue.Empty:
+        line = None
+    if not line or not json.loads(line).get("ready"):
+        raise RuntimeError(f"the router did not start (log: {router.log_path})")
+    return router
 
 
 def _follow_world(world: Child, bar: Any, start_robot: Any) -> int | None:

@@ -39,6 +39,9 @@ def make_config(options: SessionOptions) -> zenoh.Config:
     conf = zenoh.Config.from_file(options.config_file) if options.config_file else zenoh.Config()
     conf.insert_json5("mode", json.dumps(options.mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    if options.mode == "router":
+        # A router must not mesh with the peers of another run that it might hear of.
+        conf.insert_json5("scouting/gossip/enabled", "false")
     if options.connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
     if options.listen:
@@ -49,13 +52,17 @@ def make_config(options: SessionOptions) -> zenoh.Config:
 
 
 def world_options(world_endpoint: str | None, base: SessionOptions) -> SessionOptions:
-    """The world listens on the run's endpoint (plus anything the user asked for)."""
+    """A peer world listens on the run's endpoint (plus anything the user asked for); a
+    client world connects to its router."""
     endpoint = world_endpoint or DEFAULT_WORLD_ENDPOINT
-    listen = base.listen or ((endpoint,) if base.mode == "peer" else ())
+    if base.mode == "client":
+        return SessionOptions("client", base.connect or (endpoint,), (), base.config_file)
+    listen = base.listen or (endpoint,)
     return SessionOptions(base.mode, base.connect, listen, base.config_file)
 
 
 def robot_options(world_endpoint: str | None, base: SessionOptions) -> SessionOptions:
-    """A robot connects to the world's endpoint unless told where to connect."""
+    """A robot connects to the world's endpoint (peer) or the router (client) unless told
+    where to connect."""
     connect = base.connect or (world_endpoint or DEFAULT_WORLD_ENDPOINT,)
     return SessionOptions(base.mode, connect, base.listen, base.config_file)

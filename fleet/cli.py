@@ -190,6 +190,29 @@ def cmd_router(args: argparse.Namespace) -> int:
     return router.main(options, ready=sys.stdout if args.ready else None)
 
 
+def cmd_status(args: argparse.Namespace) -> int:
+    from fleet.status import format_status, query_status, run_info
+
+    run_id, connect = args.run_id, tuple(args.connect)
+    if args.run:
+        info = run_info(Path(args.run))
+        run_id, connect = run_id or info["run_id"], connect or (info["endpoint"],)
+    if not run_id or not connect:
+        print("error: give a run folder, or --run-id and --connect", file=sys.stderr)
+        return EXIT_CONFIG
+    import zenoh
+
+    try:
+        status = query_status(run_id, SessionOptions("client", connect, (), args.zenoh_config),
+                              timeout=args.timeout)
+    except zenoh.ZError as exc:
+        print(f"error: cannot reach run {run_id} at {', '.join(connect)}: {exc}",
+              file=sys.stderr)
+        return 1
+    print(json.dumps(status, indent=2) if args.json else format_status(status))
+    return 0 if status["world"] is not None else 1
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     from fleet.check import run_check
 
@@ -257,6 +280,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a Zenoh JSON5 config (authentication, access control, TLS)")
     p.add_argument("--ready", action="store_true", help="print a JSON line once listening")
     p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("status", help="the live processes of a run and the world's view")
+    p.add_argument("run", nargs="?", help="run folder of `fleet run` (has run.json)")
+    p.add_argument("--run-id", help="the run's id (default: from the run folder)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="the world's or the router's endpoint (default: from the run folder)")
+    p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config (credentials)")
+    p.add_argument("--timeout", type=float, default=1.0, help="s to wait for answers")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_status)
 
     p = sub.add_parser("check", help="pre-flight check: Theorem 1 per pair, the head's "
                                      "trajectory, a predicted run; non-zero on a violation")

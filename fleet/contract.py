@@ -81,6 +81,13 @@ class Keys:
     def all_stats(self) -> str:
         return f"{self.prefix}/robot/*/stats"
 
+    def status(self) -> str:
+        """World queryable: the run's state (tick, robots' last tick, errors, link counters)."""
+        return f"{self.prefix}/world/status"
+
+    def alive_all(self) -> str:
+        return f"{self.prefix}/alive/**"
+
     def alive_robot(self, robot: int) -> str:
         return f"{self.prefix}/alive/robot/{robot}"
 

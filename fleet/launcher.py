@@ -150,6 +150,10 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
         world_net, robot_net = ["--listen", endpoint], ["--connect", endpoint]
     world_args = ["world", *common, "--out", str(out_dir), *world_net, "--progress",
                   *extra_world_args]
+    # How to reach this run while it lives: `fleet status RUN_DIR` reads it.
+    (out_dir / "run.json").write_text(json.dumps(
+        {"run_id": run_id, "endpoint": endpoint, "through_router": through_router,
+         "config": config_path, "started": time.time()}, indent=2))
     scheduled = {("world" if f.target == "world" else f"robot-{f.robot_id}")
                  for f in config.faults.processes}
     world_restarts = sorted((f for f in config.faults.processes
@@ -165,7 +169,8 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     def on_term(signum: int, _frame: object) -> None:
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, on_term)
+    # Both, explicitly: a shell starting us in the background leaves SIGINT ignored.
+    previous = {sig: signal.signal(sig, on_term) for sig in (signal.SIGINT, signal.SIGTERM)}
     bar = tqdm(total=config.n_ticks, unit="tick", desc=config.name, disable=not show_progress,
                file=sys.stderr, dynamic_ncols=True)
     try:
@@ -193,7 +198,8 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     finally:
         bar.close()
         fleet.stop()
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     summary_path = out_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
     failures = fleet.failures(scheduled)

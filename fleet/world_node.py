@@ -253,6 +253,28 @@ class WorldNode:
         self._events_file.write(json.dumps(record) + "\n")
         self._events_file.flush()
 
+    def status(self) -> dict[str, Any]:
+        """A snapshot for `fleet status` (read from Zenoh's thread: copies only)."""
+        links = self.counters.as_dict()
+        robots = {}
+        for robot in self.robot_ids:
+            mine = {name: counts for name, counts in links.items()
+                    if name.split("/")[1].split("->")[-1] == str(robot)}
+            robots[str(robot)] = {
+                "alive": robot in self.alive, "in_barrier": robot in self.active,
+                "last_command_tick": self.stats.last_command_tick.get(robot),
+                "last_error": self.stats.last_error.get(robot, ""), "links": mine}
+        return {"run_id": self.keys.run_id, "clock": self.config.clock, "tick": self.tick,
+                "t": round(self.tick * self.config.dt, 9), "ticks": self.config.n_ticks,
+                "running": self.running, "robots": robots}
+
+    def _on_status_query(self, query: zenoh.Query) -> None:
+        try:
+            payload = json.dumps(self.status())
+        except RuntimeError:  # a dict changed size under us: the next query gets it
+            payload = json.dumps({"run_id": self.keys.run_id, "busy": True})
+        query.reply(self.keys.status(), payload)
+
     def _tell_launcher(self, message: dict[str, Any]) -> None:
         if self.progress is not None:
             self.progress.write(json.dumps(message) + "\n")
@@ -306,6 +328,7 @@ class WorldNode:
                 sensors[robot] = OutLink(name, pub, self.counters,
                                          self.config.faults.build_link(name, self.config.seed))
             control = enter(session.declare_publisher(self.keys.control()))
+            enter(session.declare_queryable(self.keys.status(), self._on_status_query))
             enter(session.liveliness().declare_token(self.keys.alive_world()))
             recorder = enter(RunRecorder(self.out_dir, self.config, append=self.resume))
             if self.resume:

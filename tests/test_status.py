@@ -1,0 +1,65 @@
+"""Membership and status of a live run: liveliness and the world's status queryable."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+from fleet_helpers import PAPER, ROOT, children_of, fleet_cmd, kill_all, run_fleet, wait_until
+
+from fleet.status import query_status, run_info
+from fleet.zenoh_conf import SessionOptions
+
+
+def test_status_lists_the_live_processes_and_a_sigkilled_robot_is_gone_within_a_second(
+        tmp_path: Path) -> None:
+    out = tmp_path / "live"
+    parent = subprocess.Popen(fleet_cmd("run", str(PAPER), "--out", str(out), "--quiet",
+                                        "--no-figures", "--duration", "600"),
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    pids: list[int] = []
+    try:
+        states = out / "states.csv"
+        wait_until(lambda: states.exists() and states.stat().st_size > 5_000, 60,
+                   "the run to start ticking")
+        info = run_info(out)
+        options = SessionOptions("client", (info["endpoint"],))
+        status = query_status(info["run_id"], options)
+        assert status["alive"] == ["robot/1", "robot/2", "robot/3", "world"]
+        world = status["world"]
+        assert world["running"] and world["tick"] > 0
+        assert world["robots"]["2"]["alive"] and world["robots"]["2"]["last_command_tick"] > 0
+        assert world["robots"]["2"]["links"]["cmd/2"]["received"] > 0
+
+        result = run_fleet("status", str(out))
+        assert result.returncode == 0 and "alive robot/1, robot/2, robot/3, world" in \
+            result.stdout
+
+        pids = children_of(parent.pid)
+        robot2 = next(p for p in pids if "--id\x002" in Path(f"/proc/{p}/cmdline").read_text())
+        os.kill(robot2, signal.SIGKILL)
+        killed = time.monotonic()
+        while True:
+            status = query_status(info["run_id"], options, timeout=0.5)
+            if "robot/2" not in status["alive"]:
+                break
+            assert time.monotonic() - killed < 5.0, "robot 2 still listed as alive"
+        assert time.monotonic() - killed < 1.0
+        assert status["world"]["robots"]["2"]["alive"] is False
+        assert status["world"]["robots"]["2"]["in_barrier"] is False
+        parent.send_signal(signal.SIGINT)
+        parent.wait(timeout=20)
+    finally:
+        kill_all([parent.pid, *pids])
+    events = (out / "events.jsonl").read_text()
+    assert '"kind": "robot_left", "target": "robot:2"' in events  # the leave, with its time
+
+
+def test_status_of_a_run_that_is_not_there(tmp_path: Path) -> None:
+    result = run_fleet("status", "--run-id", "nothing-here", "--connect",
+                       "tcp/127.0.0.1:9", "--timeout", "0.2")
+    assert result.returncode == 1
+    assert "cannot reach run nothing-here at tcp/127.0.0.1:9" in result.stderr

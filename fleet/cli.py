@@ -147,6 +147,30 @@ def cmd_world(args: argparse.Namespace) -> int:
     return 130 if summary["outcome"] == "stopped" else 3
 
 
+def cmd_gateway(args: argparse.Namespace) -> int:
+    import can
+
+    from fleet import world_node
+    from fleet.gateway import GatewayWorld, ScriptedReadings
+
+    _die_with_parent()
+    config, _ = _load(args)
+    options = world_options(config.zenoh.world_endpoint, _session_options(args, config))
+    bus = None
+    if args.interface:
+        bus = can.Bus(interface=args.interface, channel=args.channel,
+                      **_parse_set(args.bus_option))
+    try:
+        backend = GatewayWorld(config, ScriptedReadings(args.readings), bus)
+        summary = world_node.main(config, run_id=args.run_id, out_dir=Path(args.out),
+                                  options=options, backend=backend,
+                                  startup_timeout=args.startup_timeout)
+    finally:
+        if bus is not None:
+            bus.shutdown()
+    return 0 if summary["outcome"] == "completed" else 3
+
+
 def cmd_robot(args: argparse.Namespace) -> int:
     from robots import node
 
@@ -247,6 +271,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true",
                    help="continue the run recorded in --out from its last complete tick")
     p.set_defaults(func=cmd_world)
+
+    p = sub.add_parser("gateway", help="a hardware-gateway world: readings from a source, "
+                                       "wheel frames to a python-can bus")
+    _scenario_args(p)
+    _zenoh_args(p)
+    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
+    p.add_argument("--out", default="runs/gateway", help="run folder")
+    p.add_argument("--readings", required=True,
+                   help="CSV t,robot,l,psi,beta: the scripted reading source")
+    p.add_argument("--interface", help="python-can interface for the wheel frames "
+                                       "(socketcan on a real robot)")
+    p.add_argument("--channel", default="can0", help="python-can channel")
+    p.add_argument("--bus-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="extra python-can Bus argument, e.g. port=43117")
+    p.add_argument("--startup-timeout", type=float, default=60.0,
+                   help="s to wait for every robot to be alive")
+    p.set_defaults(func=cmd_gateway)
 
     p = sub.add_parser("robot", help="run one robot process by hand")
     _scenario_args(p)

@@ -131,8 +131,7 @@ class RunRecorder:
         """One tick: poses (N, 3) at t, the applied commands, the pairs' errors, the
         ellipse value of each follower's command as sent, and the commands as sent."""
         t = round(t, 9)
-        for robot, (v, w) in sorted((sent or {}).items()):
-            self._commands.writerow([t, robot, v, w])
+        self.record_commands(t, sent or {}, flush=False)
         for n, robot in enumerate(self.config.robots):
             v, w = applied[robot.id]
             self._states.writerow([t, robot.id, *poses[n].tolist(), v, w])
@@ -145,6 +144,15 @@ class RunRecorder:
                                    float(y_err[n]), e, ellipse])
         for f in self._files:
             f.flush()
+
+    def record_commands(self, t: float, sent: Mapping[int, tuple[float, float]],
+                        flush: bool = True) -> None:
+        """The commands as the robots sent them at tick time t."""
+        t = round(t, 9)
+        for robot, (v, w) in sorted(sent.items()):
+            self._commands.writerow([t, robot, v, w])
+        if flush:
+            self._commands_file.flush()
 
     def write_summary(self, extra: Mapping[str, Any]) -> Path:
         summary = {

@@ -491,6 +491,8 @@ class WorldNode:
             errors = formation_errors_truth(poses, self._leaders, self._followers, self._d)
             recorder.record_tick(t, poses, applied, errors,
                                  {r: ellipses.get(r, math.nan) for r in self.robot_ids}, sent)
+        else:
+            recorder.record_commands(t, sent)  # a world without ground truth
         if self.tick % 50 == 0 or self.tick == self.config.n_ticks - 1:
             self._tell_launcher({"tick": self.tick + 1, "ticks": self.config.n_ticks})
 
@@ -569,6 +571,9 @@ def main(config: ScenarioConfig, *, run_id: str, out_dir: Path, options: Session
     try:
         with zenoh.open(make_config(options)) as session:
             return node.run(session, startup_timeout)
+    except RunStopped as exc:  # before the clock started: nothing to summarise
+        log.info("stopped by %s before the clock started", exc)
+        return {"outcome": "stopped", "error": f"stopped by {exc} before the start"}
     finally:
         backend.close()
 

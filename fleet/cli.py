@@ -237,6 +237,22 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0 if status["world"] is not None else 1
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    from fleet.compare import format_table, run_compare
+
+    load_config(args.config)  # a broken config fails here, naming the key, before any run
+    out = args.out or Path("runs") / f"compare-{Path(args.config).stem}"
+    try:
+        rows, paths = run_compare(args.config, args.controllers.split(","), Path(out),
+                                  overrides=_parse_set(args.set))
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    print(format_table(rows))
+    print(f"table: {paths[0]}\nfigure: {paths[1]}")
+    return 0 if all("run" in r and r["outcome"] == "completed" for r in rows) else 1
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     from fleet.check import run_check
 
@@ -331,6 +347,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=1.0, help="s to wait for answers")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_status)
+
+    from fleet import sweep
+
+    p = sub.add_parser("sweep", help="a grid of runs over any config keys (faults, noise, "
+                                     "...) x seeds, in parallel: a table and plots")
+    sweep.add_arguments(p)
+    p.set_defaults(func=sweep.run_from_args)
+
+    p = sub.add_parser("compare", help="run one scenario with several controllers: a table "
+                                       "and a figure side by side")
+    p.add_argument("config", help="scenario YAML")
+    p.add_argument("--controllers", default="paper,linear,l-psi",
+                   help="comma-separated: paper, sign, linear, l-psi")
+    p.add_argument("--out", type=Path, help="folder (default runs/compare-<name>)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any config key, for every run")
+    p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("check", help="pre-flight check: Theorem 1 per pair, the head's "
                                      "trajectory, a predicted run; non-zero on a violation")

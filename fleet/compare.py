@@ -1,0 +1,158 @@
+"""`fleet compare CONFIG --controllers paper,linear,l-psi`: the same scenario and seed with
+each controller behind the same robot interface, as real fleets; one table and one figure.
+
+Per controller: convergence (final E, largest E after 20 s, settling time), constraint
+violations (ticks whose command as sent leaves the ellipse, and the world's saturations),
+and wheel-speed peaks (largest |wheel speed| / V, with V and L from eq. (1): V = sqrt(2) a,
+L = 2 a / b, or the robot's own wheels).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from fleet.config import ScenarioConfig, load_config
+from robots.control import CONTROLLERS
+
+
+def wheel_limits(config: ScenarioConfig) -> dict[int, tuple[float, float]]:
+    """(V, L) of each robot: its wheels, or the differential drive its ellipse implies."""
+    out = {}
+    for robot in config.robots:
+        if robot.wheels is not None:
+            out[robot.id] = (robot.wheels.V, robot.wheels.L)
+        else:
+            out[robot.id] = (math.sqrt(2.0) * robot.a, 2.0 * robot.a / robot.b)
+    return out
+
+
+def analyse_run(run_dir: Path, config: ScenarioConfig) -> dict[str, Any]:
+    """The comparison's numbers for one finished run folder."""
+    summary = json.loads((run_dir / "summary.json").read_text())
+    limits = wheel_limits(config)
+    spec = {r.id: r for r in config.robots}
+    peaks: dict[int, float] = {}
+    violations: dict[int, int] = {}
+    with open(run_dir / "commands.csv", newline="") as f:
+        for row in csv.DictReader(f):
+            robot, v, w = int(row["robot"]), float(row["v"]), float(row["w"])
+            big_v, track = limits[robot]
+            wheel = max(abs(v - w * track / 2), abs(v + w * track / 2)) / big_v
+            peaks[robot] = max(peaks.get(robot, 0.0), wheel)
+            if (v / spec[robot].a) ** 2 + (w / spec[robot].b) ** 2 > 1.0 + 1e-12:
+                violations[robot] = violations.get(robot, 0) + 1
+    pairs = summary["pairs"]
+    return {
+        "outcome": summary["outcome"],
+        "final_E": max(p["final_E"] for p in pairs.values()),
+        "max_E_after_20s": max(p["max_E_after_20s"] for p in pairs.values()),
+        "settling_time": None if any(p["settling_time_E_below_0.05"] is None
+                                     for p in pairs.values())
+        else max(p["settling_time_E_below_0.05"] for p in pairs.values()),
+        "max_ellipse": max(p["max_ellipse"] for p in pairs.values()),
+        "ticks_outside_ellipse": sum(violations.values()),
+        "saturations": sum(summary["world"]["saturations"].values()),
+        "max_wheel_speed_over_V": max(peaks[r.id] for r in config.robots[1:]),
+        "pairs": pairs,
+    }
+
+
+def run_compare(config_path: str, controllers: Sequence[str], out_dir: Path, *,
+                overrides: dict[str, Any] | None = None, show_progress: bool = True
+                ) -> tuple[list[dict[str, Any]], list[Path]]:
+    """Run the scenario once per controller (same seed), write the table and the figure."""
+    unknown = [c for c in controllers if c not in CONTROLLERS]
+    if unknown:
+        raise ValueError(f"--controllers: unknown {unknown}; expected some of {CONTROLLERS}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for name in controllers:
+        run_dir = out_dir / name
+        args = [sys.executable, "-m", "fleet", "run", config_path, "--out", str(run_dir),
+                "--quiet", "--no-figures", "--set", f"controller={name}"]
+        for key, value in (overrides or {}).items():
+            args += ["--set", f"{key}={json.dumps(value)}"]
+        if show_progress:
+            print(f"running {name} ...", file=sys.stderr, flush=True)
+        result = subprocess.run(args, capture_output=True, text=True)
+        if not (run_dir / "summary.json").exists():
+            rows.append({"controller": name, "error": result.stderr.strip()[-500:]})
+            continue
+        config = load_config(run_dir / "config.yaml")
+        rows.append({"controller": name, "run": str(run_dir), **analyse_run(run_dir, config)})
+    table = out_dir / "compare.csv"
+    columns = ["controller", "outcome", "final_E", "max_E_after_20s", "settling_time",
+               "max_ellipse", "ticks_outside_ellipse", "saturations",
+               "max_wheel_speed_over_V", "error"]
+    with open(table, "w", newline="") as f:
+        writer = csv.DictWriter(f, columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    (out_dir / "compare.json").write_text(json.dumps(rows, indent=2))
+    return rows, [table, _figure(rows, out_dir / "compare.png")]
+
+
+def _figure(rows: list[dict[str, Any]], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    ok = [r for r in rows if "run" in r]
+    fig, axes = plt.subplots(2, max(1, len(ok)), figsize=(4.2 * max(1, len(ok)), 7.0),
+                             squeeze=False, layout="constrained")
+    for n, row in enumerate(ok):
+        run_dir = Path(row["run"])
+        with open(run_dir / "errors.csv", newline="") as f:
+            errors = list(csv.DictReader(f))
+        with open(run_dir / "commands.csv", newline="") as f:
+            commands = list(csv.DictReader(f))
+        config = load_config(run_dir / "config.yaml")
+        top, bottom = axes[0][n], axes[1][n]
+        for follower in sorted({e["follower"] for e in errors}):
+            t = np.array([float(e["t"]) for e in errors if e["follower"] == follower])
+            e = np.array([float(e["E"]) for e in errors if e["follower"] == follower])
+            top.semilogy(t, np.maximum(e, 1e-12), label=f"E{int(follower) - 1}{follower}")
+            robot = config.robot(int(follower))
+            v = [float(c["v"]) for c in commands if c["robot"] == follower]
+            w = [float(c["w"]) for c in commands if c["robot"] == follower]
+            bottom.plot(v, w, lw=0.8, label=f"R{follower} as sent")
+            angle = np.linspace(0, 2 * np.pi, 200)
+            bottom.plot(robot.a * np.cos(angle), robot.b * np.sin(angle), "k--", lw=0.8)
+        top.set_title(f"{row['controller']}: final E {row['final_E']:.2g} m\n"
+                      f"{row['ticks_outside_ellipse']} ticks outside the ellipse, "
+                      f"wheel peak {row['max_wheel_speed_over_V']:.2f} V", fontsize=9)
+        top.set_xlabel("t (s)")
+        top.set_ylabel("E (m)")
+        top.grid(True, alpha=0.3)
+        top.legend(fontsize=8)
+        bottom.set_xlabel("v (m/s)")
+        bottom.set_ylabel("w (rad/s)")
+        bottom.grid(True, alpha=0.3)
+        bottom.legend(fontsize=8)
+    fig.suptitle("fleet compare: same scenario and seed, one controller per column")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    lines = [f"{'controller':>10} {'final E':>10} {'max E>20s':>10} {'settle s':>9} "
+             f"{'max ellipse':>11} {'outside':>8} {'saturated':>9} {'wheel/V':>8}"]
+    for r in rows:
+        if "error" in r and "run" not in r:
+            lines.append(f"{r['controller']:>10} failed: {r['error'][:80]}")
+            continue
+        settle = "-" if r["settling_time"] is None else f"{r['settling_time']:.2f}"
+        lines.append(f"{r['controller']:>10} {r['final_E']:10.3g} {r['max_E_after_20s']:10.3g} "
+                     f"{settle:>9} {r['max_ellipse']:11.4f} {r['ticks_outside_ellipse']:8d} "
+                     f"{r['saturations']:9d} {r['max_wheel_speed_over_V']:8.3f}")
+    return "\n".join(lines)

@@ -104,6 +104,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         from fleet.report import write_figures
         try:
             figures = write_figures(result.out_dir)
+            if args.animate:
+                from fleet.animate import write_animation
+
+                figures.append(write_animation(result.out_dir))
         except (ValueError, FileNotFoundError) as exc:
             print(f"figures not drawn: {exc}", file=sys.stderr)
     _print_result(result.out_dir, result.summary, figures)
@@ -187,6 +191,10 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     run_dir = Path(args.run)
     figures = write_figures(run_dir)
+    if args.animate:
+        from fleet.animate import write_animation
+
+        figures.append(write_animation(run_dir))
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
     _print_result(run_dir, summary, figures)
@@ -274,6 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figures", action="store_true", help="skip drawing the figures")
     p.add_argument("--router", action="store_true",
                    help="run a Zenoh router and every process as its client (no peer mesh)")
+    p.add_argument("--animate", action="store_true", help="also write figures/column.gif")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("world", help="run the world process by hand")
@@ -377,6 +386,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("report", help="redraw the figures of a finished run")
     p.add_argument("run", help="run folder")
+    p.add_argument("--animate", action="store_true",
+                   help="also write figures/column.gif: the column and each command in its "
+                        "ellipse")
     p.set_defaults(func=cmd_report)
     return parser
 

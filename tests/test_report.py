@@ -255,3 +255,14 @@ def test_fault_spans_from_events() -> None:
     assert sorted(fault_spans(events, 30.0)) == [
         (3.0, 4.0, "cmd/3 cut"), (8.0, 8.0, "world restarted"),
         (10.0, 12.0, "robot:2 down"), (20.0, 30.0, "robot:3 down")]
+
+
+def test_animation_of_the_column(run_dir: Path) -> None:
+    from PIL import Image
+
+    from fleet.animate import write_animation
+
+    path = write_animation(run_dir, frames=6, dpi=40)
+    assert path == run_dir / "figures" / "column.gif"
+    with Image.open(path) as gif:
+        assert gif.n_frames == 6

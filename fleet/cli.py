@@ -98,7 +98,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     config, overrides = _load(args)
     result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
                        allow_infeasible=args.allow_infeasible,
-                       show_progress=not args.quiet, router=args.router)
+                       show_progress=not args.quiet, router=args.router, record=args.record)
     figures: list[Path] = []
     if result.summary is not None and not args.no_figures:
         from fleet.report import write_figures
@@ -190,7 +190,13 @@ def cmd_report(args: argparse.Namespace) -> int:
     from fleet.report import write_figures
 
     run_dir = Path(args.run)
-    figures = write_figures(run_dir)
+    if run_dir.suffix == ".mcap":
+        from fleet.mcap_record import report_from_mcap
+
+        run_dir, figures = report_from_mcap(run_dir)
+        print(f"rebuilt from the recording alone: {run_dir}")
+    else:
+        figures = write_figures(run_dir)
     if args.animate:
         from fleet.animate import write_animation
 
@@ -261,6 +267,20 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0 if all("run" in r and r["outcome"] == "completed" for r in rows) else 1
 
 
+def cmd_record(args: argparse.Namespace) -> int:
+    from fleet import mcap_record
+
+    _die_with_parent()
+    return mcap_record.run_from_args(args)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from fleet import replay
+
+    _die_with_parent()
+    return replay.run_from_args(args)
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     from fleet.check import run_check
 
@@ -283,6 +303,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--router", action="store_true",
                    help="run a Zenoh router and every process as its client (no peer mesh)")
     p.add_argument("--animate", action="store_true", help="also write figures/column.gif")
+    p.add_argument("--record", action="store_true",
+                   help="record every message to run.mcap (with the run folder's tables)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("world", help="run the world process by hand")
@@ -384,8 +406,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override any config key")
     p.set_defaults(func=cmd_check)
 
+    from fleet import mcap_record, replay
+
+    p = sub.add_parser("record", help="record every message of a run to MCAP (Foxglove)")
+    mcap_record.add_arguments(p)
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("replay", help="republish a recorded run on Zenoh, at its pace or faster")
+    replay.add_arguments(p)
+    p.set_defaults(func=cmd_replay)
+
     p = sub.add_parser("report", help="redraw the figures of a finished run")
-    p.add_argument("run", help="run folder")
+    p.add_argument("run", help="run folder, or a run.mcap recording (figures from it alone)")
     p.add_argument("--animate", action="store_true",
                    help="also write figures/column.gif: the column and each command in its "
                         "ellipse")

@@ -126,6 +126,7 @@ class RobotSpec:
     trajectory: dict[str, Any] | None  # head only
     wheels: WheelSpec | None = None
     can_nodes: tuple[int, int] = (0, 1)  # ODrive node ids of the left and right axes
+    zenoh_config: str | None = None  # this robot's Zenoh JSON5 (credentials), absolute
 
 
 @dataclass(frozen=True)
@@ -148,6 +149,8 @@ class ZenohSpec:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     config_file: str | None = None
+    router_config: str | None = None  # JSON5 of the router `fleet run --router` starts
+    world_config: str | None = None  # JSON5 of the world process (credentials)
 
 
 @dataclass(frozen=True)
@@ -190,6 +193,8 @@ class ScenarioConfig:
                 "mode": self.zenoh.mode, "world_endpoint": self.zenoh.world_endpoint,
                 "connect": list(self.zenoh.connect), "listen": list(self.zenoh.listen),
                 "config_file": self.zenoh.config_file,
+                "router_config": self.zenoh.router_config,
+                "world_config": self.zenoh.world_config,
             },
             "safety": {"max_reading_age": self.safety.max_reading_age,
                        "max_leader_age": self.safety.max_leader_age},
@@ -211,6 +216,8 @@ def _robot_mapping(robot: RobotSpec) -> dict[str, Any]:
     if robot.wheels is not None:
         out["wheels"] = dict(vars(robot.wheels))
         out["can"] = {"left": robot.can_nodes[0], "right": robot.can_nodes[1]}
+    if robot.zenoh_config is not None:
+        out["zenoh_config"] = robot.zenoh_config
     return out
 
 
@@ -268,7 +275,8 @@ class _Reader:
         return tuple(value)
 
 
-ROBOT_KEYS = {"id", "pose", "a", "b", "wheels", "d", "noise", "controller", "trajectory", "can"}
+ROBOT_KEYS = {"id", "pose", "a", "b", "wheels", "d", "noise", "controller", "trajectory", "can",
+              "zenoh_config"}
 TOP_KEYS = {"name", "seed", "clock", "dt", "duration", "tick_timeout", "controller", "robots",
             "zenoh", "allow_infeasible", "noise", "safety", "faults", "can"}
 
@@ -430,12 +438,23 @@ def _read_robot(rd: _Reader, value: Any, n: int, defaults: tuple[ControllerSpec,
         if is_head else None,
         wheels=_read_wheels(rd, spec, key),
         can_nodes=_read_can_nodes(rd, spec, key, robot_id),
+        zenoh_config=_read_file(rd, spec.get("zenoh_config"), f"{key}.zenoh_config"),
     )
+
+
+def _read_file(rd: _Reader, value: Any, key: str) -> str | None:
+    """A file named in the scenario, relative to the scenario's folder: an absolute path."""
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value:
+        raise rd.fail(key, f"must be a path, got {value!r}")
+    return str((Path(rd.source).parent / value).resolve())
 
 
 def _read_zenoh(rd: _Reader, value: Any) -> ZenohSpec:
     spec = rd.mapping(value, "zenoh")
-    rd.known(spec, "zenoh", {"mode", "world_endpoint", "connect", "listen", "config_file"})
+    rd.known(spec, "zenoh", {"mode", "world_endpoint", "connect", "listen", "config_file",
+                             "router_config", "world_config"})
     endpoint = spec.get("world_endpoint")
     if endpoint is not None and not (isinstance(endpoint, str)
                                      and re.match(r"^[a-z]+/.+:\d+$", endpoint)):
@@ -450,6 +469,8 @@ def _read_zenoh(rd: _Reader, value: Any) -> ZenohSpec:
         connect=rd.endpoints(spec.get("connect"), "zenoh.connect"),
         listen=rd.endpoints(spec.get("listen"), "zenoh.listen"),
         config_file=config_file,
+        router_config=_read_file(rd, spec.get("router_config"), "zenoh.router_config"),
+        world_config=_read_file(rd, spec.get("world_config"), "zenoh.world_config"),
     )
 
 

@@ -128,7 +128,7 @@ def _pump_lines(stream: IO[bytes], into: queue.SimpleQueue) -> None:
 def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
               overrides: Mapping[str, Any], allow_infeasible: bool, show_progress: bool = True,
               extra_world_args: Sequence[str] = (), extra_robot_args: Sequence[str] = (),
-              router: bool = False) -> RunResult:
+              router: bool = False, record: bool = False) -> RunResult:
     """Run one scenario as a fleet of processes; returns when every process is gone."""
     from tqdm import tqdm
 
@@ -141,7 +141,7 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     through_router = router or config.zenoh.mode == "client"
     if through_router and not config.zenoh.connect:
         # Our own router on the run's endpoint; the world and the robots are its clients.
-        _start_router(fleet, endpoint)
+        _start_router(fleet, endpoint, config.zenoh.router_config)
         world_net = ["--mode", "client", "--connect", endpoint]
         robot_net = world_net
     elif through_router:
@@ -149,7 +149,7 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     else:
         world_net, robot_net = ["--listen", endpoint], ["--connect", endpoint]
     world_args = ["world", *common, "--out", str(out_dir), *world_net, "--progress",
-                  *extra_world_args]
+                  *_zenoh_config_arg(config.zenoh.world_config), *extra_world_args]
     # How to reach this run while it lives: `fleet status RUN_DIR` reads it.
     (out_dir / "run.json").write_text(json.dumps(
         {"run_id": run_id, "endpoint": endpoint, "through_router": through_router,
@@ -164,7 +164,9 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
 
     def start_robot(robot_id: int) -> None:
         fleet.start(f"robot-{robot_id}", ["robot", *common, "--id", str(robot_id),
-                                          *robot_net, *extra_robot_args])
+                                          *robot_net,
+                                          *_zenoh_config_arg(config.robot(robot_id).zenoh_config),
+                                          *extra_robot_args])
 
     def on_term(signum: int, _frame: object) -> None:
         raise KeyboardInterrupt
@@ -173,8 +175,13 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     previous = {sig: signal.signal(sig, on_term) for sig in (signal.SIGINT, signal.SIGTERM)}
     bar = tqdm(total=config.n_ticks, unit="tick", desc=config.name, disable=not show_progress,
                file=sys.stderr, dynamic_ncols=True)
+    recorder: Child | None = None
     try:
         world = fleet.start("world", world_args, stdout=subprocess.PIPE)
+        if record:
+            # Before any robot: the recorder must see tick 0.
+            recorder = _start_recorder(fleet, run_id, out_dir / "run.mcap",
+                                       world_net if through_router else ["--connect", endpoint])
         for robot in config.robots:
             start_robot(robot.id)
         while True:
@@ -189,6 +196,8 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
             break
         deadline = time.monotonic() + ROBOT_EXIT_GRACE_S
         for child in fleet.running():
+            if child.name in ("router", "recorder"):
+                continue  # they serve until told to stop
             try:
                 child.process.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
@@ -202,6 +211,10 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
             signal.signal(sig, handler)
     summary_path = out_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
+    if recorder is not None:
+        from fleet.mcap_record import record_run_folder
+
+        record_run_folder(out_dir, out_dir / "run.mcap")
     failures = fleet.failures(scheduled)
     if summary is not None and summary.get("outcome") not in ("completed", "stopped"):
         failures.append(f"world: {summary.get('error')}")
@@ -217,9 +230,15 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
 ROUTER_READY_TIMEOUT_S = 20.0
 
 
-def _start_router(fleet: Fleet, endpoint: str) -> Child:
+def _zenoh_config_arg(path: str | None) -> list[str]:
+    """`--zenoh-config FILE` for one process, when the scenario names its own config."""
+    return ["--zenoh-config", path] if path else []
+
+
+def _start_router(fleet: Fleet, endpoint: str, zenoh_config: str | None = None) -> Child:
     """Start `fleet router` and wait for its ready line, so no client connects too early."""
-    router = fleet.start("router", ["router", "--listen", endpoint, "--ready"],
+    router = fleet.start("router", ["router", "--listen", endpoint,
+                                    *_zenoh_config_arg(zenoh_config), "--ready"],
                          stdout=subprocess.PIPE)
     lines: queue.SimpleQueue = queue.SimpleQueue()
     threading.Thread(target=_pump_lines, args=(router.process.stdout, lines),
@@ -231,6 +250,23 @@ def _start_router(fleet: Fleet, endpoint: str) -> Child:
     if not line or not json.loads(line).get("ready"):
         raise RuntimeError(f"the router did not start (log: {router.log_path})")
     return router
+
+
+def _start_recorder(fleet: Fleet, run_id: str, path: Path, network: list[str]) -> Child:
+    """Start `fleet record` and wait until it hears the world."""
+    recorder = fleet.start("recorder", ["record", "--run-id", run_id, "--out", str(path),
+                                        "--wait-for", "alive/world", "--ready-line", *network],
+                           stdout=subprocess.PIPE)
+    lines: queue.SimpleQueue = queue.SimpleQueue()
+    threading.Thread(target=_pump_lines, args=(recorder.process.stdout, lines),
+                     daemon=True).start()
+    try:
+        line = lines.get(timeout=ROUTER_READY_TIMEOUT_S)
+    except queue.Empty:
+        line = None
+    if not line:
+        raise RuntimeError(f"the recorder did not start (log: {recorder.log_path})")
+    return recorder
 
 
 def _follow_world(world: Child, bar: Any, start_robot: Any) -> int | None:

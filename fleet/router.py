@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import queue
 import signal
 import sys
@@ -21,9 +22,25 @@ from fleet.zenoh_conf import SessionOptions, make_config
 log = logging.getLogger("fleet.router")
 
 
+def _init_zenoh_log(ready: TextIO | None) -> TextIO | None:
+    """With RUST_LOG set, Zenoh's own (Rust) log goes to stderr, the router's log file under
+    `fleet run`; e.g. RUST_LOG=zenoh::net::routing::interceptor::access_control=trace shows
+    every access-control decision. Zenoh writes it to fd 1, so fd 1 becomes stderr and the
+    ready line keeps the original stdout. Returns where to write the ready line."""
+    if not os.environ.get("RUST_LOG"):
+        return ready
+    sys.stdout.flush()
+    if ready is not None and ready is sys.stdout:
+        ready = os.fdopen(os.dup(sys.stdout.fileno()), "w")
+    os.dup2(sys.stderr.fileno(), 1)
+    zenoh.try_init_log_from_env()
+    return ready
+
+
 def main(options: SessionOptions, *, ready: TextIO | None = None,
          handle_signals: bool = True) -> int:
     """Route until SIGINT/SIGTERM; writes one JSON line to `ready` once it listens."""
+    ready = _init_zenoh_log(ready)
     stop: queue.SimpleQueue = queue.SimpleQueue()
     if handle_signals:
         for sig in (signal.SIGINT, signal.SIGTERM):

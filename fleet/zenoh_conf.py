@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import socket
 from dataclasses import dataclass
+from pathlib import Path
 
 import zenoh
 
@@ -34,9 +35,27 @@ def free_loopback_port() -> int:
         return sock.getsockname()[1]
 
 
+# File paths inside a Zenoh config that Zenoh resolves against the working directory.
+CONFIG_FILE_PATHS = (
+    "transport/auth/usrpwd/dictionary_file",
+    "transport/link/tls/root_ca_certificate",
+    "transport/link/tls/listen_private_key",
+    "transport/link/tls/listen_certificate",
+    "transport/link/tls/connect_private_key",
+    "transport/link/tls/connect_certificate",
+)
+
+
 def make_config(options: SessionOptions) -> zenoh.Config:
-    """A zenoh.Config: from the given file if any, then the options on top of it."""
+    """A zenoh.Config: from the given file if any, then the options on top of it. Relative
+    file paths in the file (credentials, certificates) are taken from the file's folder."""
     conf = zenoh.Config.from_file(options.config_file) if options.config_file else zenoh.Config()
+    if options.config_file:
+        folder = Path(options.config_file).resolve().parent
+        for key in CONFIG_FILE_PATHS:
+            value = json.loads(conf.get_json(key))
+            if isinstance(value, str) and value and not Path(value).is_absolute():
+                conf.insert_json5(key, json.dumps(str(folder / value)))
     conf.insert_json5("mode", json.dumps(options.mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     if options.mode == "router":

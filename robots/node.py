@@ -115,6 +115,12 @@ class RobotNode:
             self.inbox.put(("matched" if status.matching else "unmatched", name, b""))
         return callback
 
+    def _on_token(self, name: str) -> Callable[[zenoh.Sample], None]:
+        def callback(sample: zenoh.Sample) -> None:
+            up = sample.kind == zenoh.SampleKind.PUT
+            self.inbox.put(("matched" if up else "unmatched", name, b""))
+        return callback
+
     def _on_leader_alive(self, sample: zenoh.Sample) -> None:
         kind = "leader_joined" if sample.kind == zenoh.SampleKind.PUT else "leader_left"
         self.inbox.put((kind, str(sample.key_expr), b""))
@@ -172,8 +178,11 @@ class RobotNode:
         while self.sensor_buffer:
             tick = min(self.sensor_buffer)
             msg = self.sensor_buffer[tick]
+            # A lead of a later tick means this tick's lead will never come (one publisher's
+            # messages arrive in order): answer with what we have rather than stall.
+            lead_passed = any(k > tick for k in self.lead_ticks)
             if (msg.lead_expected and not self.is_head and tick not in self.lead_ticks
-                    and tick not in self.abandoned_ticks):
+                    and tick not in self.abandoned_ticks and not lead_passed):
                 return
             del self.sensor_buffer[tick]
             self.lead_ticks = {k for k in self.lead_ticks if k > tick}
@@ -328,6 +337,15 @@ class RobotNode:
                 name = lead_link(self.id, self.id + 1)
                 self.lead_out = OutLink(name, lead_pub, self.counters,
                                         self.config.faults.build_link(name, seed))
+            # A match alone proves little (a recorder's `**` matches every key); a process
+            # declares its token after its subscriptions, so its token proves them.
+            enter(session.liveliness().declare_subscriber(
+                keys.alive_world(), self._on_token("world"), history=True))
+            wanted.add("world")
+            if self.has_follower:
+                enter(session.liveliness().declare_subscriber(
+                    keys.alive_robot(self.id + 1), self._on_token("follower"), history=True))
+                wanted.add("follower")
             self._wait_for_subscribers(wanted, startup_timeout)
             # Alive only once the world and the follower hear us: nothing sent is lost.
             enter(session.liveliness().declare_token(keys.alive_robot(self.id)))

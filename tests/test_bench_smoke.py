@@ -30,8 +30,9 @@ def test_bench_quick_writes_positive_figures(tmp_path: Path) -> None:
 
     (row,) = data["lockstep"]
     assert row["n"] == 3
-    for key in ("p50_ms", "p99_ms", "mean_ms"):
-        assert _positive(row["floor"][key]), (key, row["floor"])
+    for floor in ("floor", "floor_queued"):
+        for key in ("p50_ms", "p99_ms", "mean_ms"):
+            assert _positive(row[floor][key]), (floor, key, row[floor])
     assert _positive(row["fleet"]["mean_ms"])
     assert _positive(row["ratio_fleet_over_floor_mean"])
 

@@ -122,6 +122,7 @@ class WorldNode:
         self.running = False
         self.lost: list[str] = []  # unscheduled robot deaths
         self.tick = 0
+        self.ticks_done = 0  # ticks stepped, counted from tick 0 (a resumed run included)
         self.first_tick = 0
         self.held = {r: Command(-1, -math.inf, 0.0, 0.0) for r in self.robot_ids}
         self._followers = np.arange(1, len(config.robots))  # indices into the pose array
@@ -383,6 +384,7 @@ class WorldNode:
         self.held = {r: Command(k, k * self.config.dt, *applied[r]) for r in self.robot_ids}
         self.first_tick = k + 1
         self.tick = k + 1
+        self.ticks_done = k + 1
         self.event(self.first_tick * self.config.dt, "world_resumed", "world",
                    tick=self.first_tick)
 
@@ -487,6 +489,7 @@ class WorldNode:
         applied = self.backend.actuate({r: (c.v, c.w) for r, c in self.held.items()},
                                        self.config.dt)
         self._publish_driver_frames(self.tick, t + self.config.dt)
+        self.ticks_done = self.tick + 1
         if poses is not None:
             errors = formation_errors_truth(poses, self._leaders, self._followers, self._d)
             recorder.record_tick(t, poses, applied, errors,
@@ -537,7 +540,7 @@ class WorldNode:
         return {
             "outcome": outcome,
             "error": error,
-            "ticks_completed": self.tick + 1 if outcome == "completed" else self.tick,
+            "ticks_completed": self.ticks_done,
             "ticks_planned": self.config.n_ticks,
             "resumed_at_tick": self.first_tick if self.resume else None,
             "wall_time_s": {"startup": round(startup, 4), "simulation": round(sim_wall, 4)},

@@ -33,7 +33,9 @@ SCENARIO = SECURITY / "paper_secure.yaml"
 ROUTER_CONFIG = SECURITY / "router.json5"
 DURATION = 8.0  # s of simulated time: 800 lockstep ticks
 N_TICKS = 800
-ACL_TRACE = "zenoh::net::routing::interceptor::access_control=trace"
+# The ACL decisions (TRACE) and the rejected handshakes (DEBUG), into the router's stderr.
+ACL_TRACE = ("zenoh::net::routing::interceptor::access_control=trace,"
+             "zenoh_transport::unicast::establishment=debug")
 READY_S = 20.0
 RUN_S = 60.0
 
@@ -148,9 +150,16 @@ def test_no_credentials_no_session_and_robot2_cannot_steer_robot1(
                                                              SECURITY / "robot2.json5")))
             zid = str(attacker.zid())
             cmd1 = stack.enter_context(attacker.declare_publisher(keys.command(1)))
-            heard: list[str] = []  # robot 2 may not listen to the others' commands either
-            stack.enter_context(attacker.declare_subscriber(
-                keys.all_commands(), lambda sample: heard.append(str(sample.key_expr))))
+            # Robot 2 may not listen to robot 1 either (a session of its own: a session
+            # hears its own puts locally, before any router).
+            spy = stack.enter_context(zenoh.open(_client(endpoint, SECURITY / "robot2.json5")))
+            heard: list[str] = []
+            for key in (keys.all_commands(), keys.sensor(1)):
+                stack.enter_context(spy.declare_subscriber(
+                    key, lambda sample: heard.append(str(sample.key_expr))))
+            own: list[str] = []  # the control: what robot 2 may hear, it hears
+            stack.enter_context(spy.declare_subscriber(
+                keys.sensor(2), lambda sample: own.append(str(sample.key_expr))))
             deadline = time.monotonic() + RUN_S
             for n in range(40_000):
                 if world.poll() is not None or time.monotonic() > deadline:
@@ -158,9 +167,8 @@ def test_no_credentials_no_session_and_robot2_cannot_steer_robot1(
                 if cmd1.matching_status.matching:  # the world subscribes to robot/*/cmd
                     tick = _latest_tick(tmp_path / "world.out")
                     ticks_seen.append(tick)
-                    hard_left = Command(tick, tick * 0.01, 1.0, 5.0)
-                    cmd1.put(encode_command(CommandMsg(tick, tick * 0.01, (hard_left,),
-                                                       (1.0, 5.0))))
+                    turn = Command(tick, tick * 0.01, 0.8, 3.0)  # valid, feasible, wrong
+                    cmd1.put(encode_command(CommandMsg(tick, tick * 0.01, (turn,), (0.8, 3.0))))
                     cmd1.put(b"\xc1garbage" if n % 2 else msgpack.packb({"schema": 1}))
                     puts += 2
                     if tick >= 100 and not statuses:  # mid-run: who may ask the world?
@@ -173,7 +181,7 @@ def test_no_credentials_no_session_and_robot2_cannot_steer_robot1(
             assert proc.wait(15) == 0
     # The attack lasted the whole run: from before the first progress report to the end.
     assert ticks_seen and min(ticks_seen) <= 50 and max(ticks_seen) == N_TICKS
-    assert heard == []
+    assert heard == [] and len(own) >= N_TICKS // 2
     assert statuses["operator"]["world"]["run_id"] == run_id  # `fleet status` works secured
     assert statuses["operator"]["alive"] == ["robot/1", "robot/2", "robot/3", "world"]
     assert statuses["robot2"]["world"] is None  # a robot may not ask
@@ -190,6 +198,8 @@ def test_no_credentials_no_session_and_robot2_cannot_steer_robot1(
     assert rows == ref_rows
     # The router refused each of those puts: robot 2's identity may not put on robot/1/cmd.
     log = (tmp_path / "router.err").read_text()
+    assert "UsrPwd extension - Recv InitSyn. Expected extension." in log  # no credentials
+    assert "UsrPwd extension - Recv OpenSyn. Invalid password." in log
     key = keys.command(1)
     assert any("Username(robot2)" in line and f"is unauthorized to Put (ingress) on {key}"
                in line for line in log.splitlines())

@@ -71,13 +71,16 @@ def _load(args: argparse.Namespace) -> tuple[ScenarioConfig, dict[str, Any]]:
     return config, overrides
 
 
-def _session_options(args: argparse.Namespace, config: ScenarioConfig) -> SessionOptions:
+def _session_options(args: argparse.Namespace, config: ScenarioConfig,
+                     own_config: str | None = None) -> SessionOptions:
+    """The CLI's network options, else the scenario's; `own_config` is the process's own
+    Zenoh config in the scenario (its credentials), before the shared one."""
     z = config.zenoh
     return SessionOptions(
         mode=args.mode or z.mode,
         connect=tuple(args.connect) or z.connect,
         listen=tuple(args.listen) or z.listen,
-        config_file=args.zenoh_config or z.config_file,
+        config_file=args.zenoh_config or own_config or z.config_file,
     )
 
 
@@ -140,7 +143,8 @@ def cmd_world(args: argparse.Namespace) -> int:
 
     _die_with_parent()
     config, _ = _load(args)
-    options = world_options(config.zenoh.world_endpoint, _session_options(args, config))
+    options = world_options(config.zenoh.world_endpoint,
+                            _session_options(args, config, config.zenoh.world_config))
     summary = world_node.main(
         config, run_id=args.run_id, out_dir=Path(args.out), options=options,
         progress=sys.stdout if args.progress else None, startup_timeout=args.startup_timeout,
@@ -180,7 +184,11 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
     _die_with_parent()
     config, _ = _load(args)
-    options = robot_options(config.zenoh.world_endpoint, _session_options(args, config))
+    if not 1 <= args.id <= len(config.robots):
+        raise ConfigError(args.config, "--id", f"the scenario has robots 1..{len(config.robots)}"
+                                                f", got {args.id}")
+    options = robot_options(config.zenoh.world_endpoint, _session_options(
+        args, config, config.robot(args.id).zenoh_config))
     node.main(config, args.id, run_id=args.run_id, options=options,
               startup_timeout=args.startup_timeout)
     return 0

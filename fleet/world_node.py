@@ -125,6 +125,7 @@ class WorldNode:
         self.ticks_done = 0  # ticks stepped, counted from tick 0 (a resumed run included)
         self.first_tick = 0
         self.held = {r: Command(-1, -math.inf, 0.0, 0.0) for r in self.robot_ids}
+        self.frames_in: dict[int, list[CanMsg]] = {}  # CAN envelopes for the next step
         self._followers = np.arange(1, len(config.robots))  # indices into the pose array
         self._leaders = self._followers - 1
         self._d = np.array([r.d for r in config.robots[1:]])
@@ -193,6 +194,9 @@ class WorldNode:
         self.counters.add(link, "received",
                           len(msg.frames if isinstance(msg, CanMsg) else msg.commands))
         self.stats.last_command_tick[robot] = msg.tick
+        if isinstance(msg, CanMsg) and msg.tick <= self.tick and self.running:
+            # A bus has no ticks: every frame reaches the drivers, even a late one.
+            self.frames_in.setdefault(robot, []).append(msg)
         if pending is None or msg.tick < self.tick:
             self.counters.add(link, "late")
             self.stats.bump(self.stats.late_commands, robot)
@@ -474,10 +478,12 @@ class WorldNode:
               recorder: RunRecorder) -> None:
         ellipses: dict[int, float] = {}
         sent: dict[int, tuple[float, float]] = {}
+        for robot, envelopes in self.frames_in.items():
+            for envelope in envelopes:
+                self._deliver_frames(robot, envelope, t)
+        self.frames_in.clear()
         for robot, msg in pending.items():
-            if isinstance(msg, CanMsg):
-                self._deliver_frames(robot, msg, t)
-            else:
+            if not isinstance(msg, CanMsg):
                 fresh = newest(msg.commands)
                 if fresh is not None and fresh.t >= self.held[robot].t:
                     self.held[robot] = fresh

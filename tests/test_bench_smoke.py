@@ -25,6 +25,7 @@ def test_bench_quick_writes_positive_figures(tmp_path: Path) -> None:
     assert "lockstep tick" in result.stdout
     data = json.loads(out.read_text())
     assert {"meta", "lockstep", "paper", "world_step", "world_backend_tick", "costs",
+            "cpu_per_tick",
             "realtime"} <= set(data)
     assert data["meta"]["quick"] is True
 

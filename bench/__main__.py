@@ -10,6 +10,7 @@ import json
 import math
 import os
 import platform
+import resource
 import shutil
 import statistics
 import sys
@@ -18,6 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bench.costs import robot_hop_us, thread_handoff_us, world_record_us
 from bench.fleet_runs import fleet_lockstep_tick, paper_end_to_end, realtime_at_scale
 from bench.floor import fleet_message_sizes, run_floor
 from bench.procs import ROOT
@@ -63,32 +65,39 @@ def machine() -> dict[str, Any]:
 
 def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: float,
              work: Path, log: Any) -> list[dict[str, Any]]:
-    """Floor and fleet at each N, interleaved: floor, fleet, floor, fleet, ..."""
+    """Floor and fleet at each N, interleaved: floor, queued floor, fleet, floor, ..."""
     floors: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
+    queued: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
     fleets: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
     warmup = max(5, min(50, floor_ticks // 10))
     for rep in range(reps):
         for n in sizes:
             log(f"lockstep N={n} rep {rep + 1}/{reps}: floor")
             floors[n].append(run_floor(n, floor_ticks, warmup=warmup))
+            log(f"lockstep N={n} rep {rep + 1}/{reps}: floor, queued")
+            queued[n].append(run_floor(n, floor_ticks, warmup=warmup, queued=True))
             log(f"lockstep N={n} rep {rep + 1}/{reps}: fleet")
             fleets[n].append(fleet_lockstep_tick(n, fleet_duration, work))
+    def floor_stats(runs: list[dict[str, Any]]) -> dict[str, Any]:
+        ticks = [x for run in runs for x in run["tick_s"]]
+        return {"runs": len(runs), "ticks": len(ticks),
+                "p50_ms": 1e3 * percentile(ticks, 50), "p99_ms": 1e3 * percentile(ticks, 99),
+                "mean_ms": 1e3 * sum(r["elapsed_s"] for r in runs) / len(ticks),
+                "startup_s": statistics.median(r["startup_s"] for r in runs),
+                "message_bytes": runs[0]["message_bytes"]}
+
     out = []
     for n in sizes:
-        ticks = [x for run in floors[n] for x in run["tick_s"]]
-        floor_mean = (sum(r["elapsed_s"] for r in floors[n])
-                      / sum(r["ticks"] for r in floors[n]))
+        floor, floor_q = floor_stats(floors[n]), floor_stats(queued[n])
+        floor_mean = floor["mean_ms"] / 1e3
         fleet_mean = (sum(r["simulation_s"] for r in fleets[n])
                       / sum(r["ticks"] for r in fleets[n]))
         paired = [fl["mean_tick_s"] / (fr["elapsed_s"] / fr["ticks"])
                   for fr, fl in zip(floors[n], fleets[n])]
         out.append({
             "n": n,
-            "floor": {"runs": len(floors[n]), "ticks": len(ticks),
-                      "p50_ms": 1e3 * percentile(ticks, 50), "p99_ms": 1e3 * percentile(ticks, 99),
-                      "mean_ms": 1e3 * floor_mean,
-                      "startup_s": statistics.median(r["startup_s"] for r in floors[n]),
-                      "message_bytes": floors[n][0]["message_bytes"]},
+            "floor": floor,
+            "floor_queued": floor_q,
             "fleet": {"runs": len(fleets[n]), "ticks": sum(r["ticks"] for r in fleets[n]),
                       "mean_ms": 1e3 * fleet_mean, "p50_ms": None, "p99_ms": None,
                       "percentiles_note": "the fleet exposes no per-tick wall times: "
@@ -96,8 +105,39 @@ def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: floa
                       "startup_s": statistics.median(r["startup_s"] for r in fleets[n]),
                       "tick_timeouts": sum(r["tick_timeouts"] for r in fleets[n])},
             "ratio_fleet_over_floor_mean": fleet_mean / floor_mean,
+            "ratio_fleet_over_floor_queued_mean": fleet_mean / (floor_q["mean_ms"] / 1e3),
             "ratio_per_pair": paired,
         })
+    return out
+
+
+def _children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def cpu_per_tick(n: int, work: Path, log: Any, short: int = 200, long: int = 1000
+                 ) -> dict[str, Any]:
+    """CPU seconds per tick of every process (floor, fleet) at N robots, by difference:
+    (CPU of a long run - CPU of a short run) / (ticks long - ticks short), so that start-up
+    and teardown cancel. CPU from getrusage(RUSAGE_CHILDREN) (every waited-for descendant)."""
+    out: dict[str, Any] = {"n": n}
+    for kind in ("floor", "fleet"):
+        runs = []
+        for ticks in (short, long):
+            log(f"CPU per tick N={n}: {kind}, {ticks} ticks")
+            c0 = _children_cpu_s()
+            if kind == "floor":
+                r = run_floor(n, ticks, warmup=10)
+                wall, done = r["elapsed_s"], r["ticks"] + 10
+            else:
+                r = fleet_lockstep_tick(n, ticks * 0.01, work)
+                wall, done = r["simulation_s"], r["ticks"]
+            runs.append((_children_cpu_s() - c0, done, wall / r["ticks"]))
+        (cpu0, k0, _), (cpu1, k1, wall_tick) = runs
+        cpu_tick = (cpu1 - cpu0) / (k1 - k0)
+        out[kind] = {"cpu_ms_per_tick": 1e3 * cpu_tick, "wall_ms_per_tick": 1e3 * wall_tick,
+                     "cores_busy": cpu_tick / wall_tick}
     return out
 
 
@@ -105,13 +145,17 @@ def run_all(quick: bool, work: Path, log: Any) -> dict[str, Any]:
     t0 = time.perf_counter()
     results: dict[str, Any] = {"meta": {**machine(), "quick": quick,
                                         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                                        "fleet_message_bytes": fleet_message_sizes()}}
+                                        "fleet_message_bytes": fleet_message_sizes(),
+                                        "loadavg_start": list(os.getloadavg())}}
     if quick:
         results["lockstep"] = lockstep([3], reps=1, floor_ticks=50, fleet_duration=0.5,
                                        work=work, log=log)
     else:
         results["lockstep"] = lockstep([3, 10, 20], reps=2, floor_ticks=1000,
                                        fleet_duration=5.0, work=work, log=log)
+    results["cpu_per_tick"] = ([] if quick else
+                               [cpu_per_tick(3, work, log, 200, 3000),
+                                cpu_per_tick(20, work, log, 200, 1500)])
     log("paper scenario end to end")
     results["paper"] = paper_end_to_end(work, duration=1.0 if quick else None)
     sizes = [10] if quick else [10, 100, 1000, 10000]
@@ -119,12 +163,18 @@ def run_all(quick: bool, work: Path, log: Any) -> dict[str, Any]:
     results["world_step"] = [bench_world_step(m, batches=3 if quick else 7) for m in sizes]
     results["world_backend_tick"] = [bench_backend_tick(m, batches=3 if quick else 5)
                                      for m in sizes]
+    log("in-process Python costs")
+    results["costs"] = {"robot_hop": robot_hop_us(1000 if quick else 5000),
+                        "world_record": [world_record_us(n, 200 if quick else 1000)
+                                         for n in ([3] if quick else [3, 10, 20])],
+                        "thread_handoff": thread_handoff_us(300 if quick else 2000)}
     rt_sizes = [3] if quick else [10, 20]
     results["realtime"] = []
     for n in rt_sizes:
         log(f"realtime N={n}")
         results["realtime"].append(realtime_at_scale(n, 1.0 if quick else 4.0, work))
     results["meta"]["bench_wall_s"] = time.perf_counter() - t0
+    results["meta"]["loadavg_end"] = list(os.getloadavg())
     return results
 
 
@@ -135,6 +185,14 @@ def _ms(x: float | None) -> str:
     return "-" if x is None else f"{x:.3f}"
 
 
+def _s(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def _load(values: list[float]) -> str:
+    return "/".join(f"{x:.2f}" for x in values)
+
+
 def table(results: dict[str, Any]) -> str:
     m = results["meta"]
     lines = [f"machine: {m['nproc']} vCPU, {m['cpu_model']}; Python {m['python']}, "
@@ -143,20 +201,34 @@ def table(results: dict[str, Any]) -> str:
              "1-2. lockstep tick, ms (floor: bare Zenoh, same processes/keys/sizes; "
              "fleet: python -m fleet run)",
              f"{'N':>4} {'floor p50':>10} {'floor p99':>10} {'floor mean':>11} "
-             f"{'fleet mean':>11} {'fleet p50/p99':>14} {'fleet/floor':>12}"]
+             f"{'+queue p50':>11} {'+queue mean':>12} "
+             f"{'fleet mean':>11} {'fleet p50/p99':>14} {'fleet/floor':>12} {'fleet/+queue':>13}"]
     for row in results["lockstep"]:
-        f, g = row["floor"], row["fleet"]
+        f, q, g = row["floor"], row["floor_queued"], row["fleet"]
         lines.append(f"{row['n']:>4} {_ms(f['p50_ms']):>10} {_ms(f['p99_ms']):>10} "
-                     f"{_ms(f['mean_ms']):>11} {_ms(g['mean_ms']):>11} {'n/a*':>14} "
-                     f"{row['ratio_fleet_over_floor_mean']:>11.2f}x")
+                     f"{_ms(f['mean_ms']):>11} {_ms(q['p50_ms']):>11} {_ms(q['mean_ms']):>12} "
+                     f"{_ms(g['mean_ms']):>11} {'n/a*':>14} "
+                     f"{row['ratio_fleet_over_floor_mean']:>11.2f}x "
+                     f"{row['ratio_fleet_over_floor_queued_mean']:>12.2f}x")
     lines.append("   * the fleet exposes no per-tick wall times: its figure is the mean "
                  "(summary wall_time_s.simulation / ticks); the ratio is mean over mean")
+    lines.append("   +queue: the floor with the fleet's callback -> SimpleQueue -> main-thread "
+                 "hand-off per message")
+    if results["cpu_per_tick"]:
+        lines += ["", "   CPU per tick, all processes (long run - short run), ms: "
+                  + "; ".join(f"N={c['n']} floor {c['floor']['cpu_ms_per_tick']:.2f} "
+                              f"({c['floor']['cores_busy']:.2f} cores), fleet "
+                              f"{c['fleet']['cpu_ms_per_tick']:.2f} "
+                              f"({c['fleet']['cores_busy']:.2f} cores)"
+                              for c in results["cpu_per_tick"])]
     p = results["paper"]
     lines += ["", "3. paper scenario end to end (python -m fleet run configs/paper.yaml "
                   "--quiet, figures on), s",
               f"   ticks {p['ticks']}: total {p['total_s']:.2f} = start-up {p['startup_s']:.2f}"
               f" + simulation {p['simulation_s']:.2f} + rest {p['rest_s']:.2f} "
-              "(launch and imports, teardown, writing, figures)"]
+              "(launch and imports, teardown, writing, figures)",
+              f"   for scale: `fleet report` (figures alone, own start-up) "
+              f"{p['figures_redraw_s']:.2f}; bare `python -c pass` {p['python_start_s']:.3f}"]
     lines += ["", "4. world step per call, us (project vs inline numpy floor)",
               f"{'M':>6} {'unicycle':>10} {'floor':>10} {'ratio':>7} "
               f"{'rel_meas':>10} {'floor':>10} {'ratio':>7} {'SimWorld tick':>14} {'ratio':>7}"]
@@ -172,17 +244,30 @@ def table(results: dict[str, Any]) -> str:
                      f"{bt:>14} {br:>7}")
     lines.append("   SimWorld tick = backend.sense + backend.actuate (with saturation and the "
                  "per-robot dicts), vs both numpy floors")
+    c = results["costs"]
+    hop = c["robot_hop"]
+    rec = ", ".join(f"N={r['n']} {r['record_us']:.0f}" for r in c["world_record"]
+                    if "record_us" in r) or "error"
+    lines += ["", "in-process Python costs, us (no Zenoh; explain the fleet/floor gap)",
+              f"   robot per hop: fleet {hop.get('fleet_us', math.nan):.1f} vs floor "
+              f"{hop['floor_us']:.1f}; world errors+CSV per tick: {rec}; "
+              f"queue hand-off p50 {c['thread_handoff']['p50_us']:.0f} "
+              f"p99 {c['thread_handoff']['p99_us']:.0f}"]
     lines += ["", "5. real time (--clock realtime), dt = 0.02 s",
               f"{'N':>4} {'ticks':>6} {'late %':>7} {'worst %':>8} {'RSS/robot MiB':>14} "
-              f"{'fleet CPU cores':>16} {'CPU total s':>12} {'to alive s':>11}"]
+              f"{'fleet CPU cores':>16} {'CPU total s':>12} {'startup s':>10} "
+              f"{'cmd->alive s':>13}"]
     for r in results["realtime"]:
         lines.append(f"{r['n']:>4} {r['ticks']:>6} {r['late_pct']:>7.2f} "
                      f"{r['worst_robot_late_pct']:>8.2f} {r['rss_per_robot_mib']:>14.1f} "
                      f"{r['cpu_cores_during_simulation']:>16.2f} {r['cpu_total_s']:>12.2f} "
-                     f"{r['startup_s']:>11.2f}")
+                     f"{r['startup_s']:>10.2f} {_s(r.get('command_to_all_alive_s')):>13}")
     lines.append(f"   (of {m['nproc']} cores; CPU cores = utime+stime of every fleet process "
-                 "over the simulation / its wall time)")
-    lines.append(f"\nbenchmark wall time: {m['bench_wall_s']:.1f} s")
+                 "over the simulation / its wall time; startup = summary wall_time_s.startup,"
+                 " from the world's session open; cmd->alive = from the command, by "
+                 "events.jsonl)")
+    lines.append(f"\nbenchmark wall time: {m['bench_wall_s']:.1f} s; load average (1, 5, 15 min)"
+                 f" at start {_load(m['loadavg_start'])}, at end {_load(m['loadavg_end'])}")
     return "\n".join(lines)
 
 

@@ -51,6 +51,28 @@ def write_column_config(path: Path, n: int, **kwargs: Any) -> Path:
     return path
 
 
+FIRST_ROWS_BYTES = 256  # states.csv past its header: ticks are being recorded
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
+def command_to_all_alive(out_dir: Path, t0_wall: float) -> float | None:
+    """Seconds from the command (wall clock `t0_wall`) to the last ``robot_joined`` event of
+    the world's events.jsonl; None if the events are not there (best effort)."""
+    try:
+        lines = (out_dir / "events.jsonl").read_text().splitlines()
+        joined = [e["wall"] for e in map(json.loads, lines)
+                  if e.get("kind") == "robot_joined" and "wall" in e]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return max(joined) - t0_wall if joined else None
+
+
 def _read_summary(out_dir: Path) -> dict[str, Any]:
     path = out_dir / "summary.json"
     if not path.exists():
@@ -97,19 +119,41 @@ def fleet_lockstep_tick(n: int, duration: float, work: Path, timeout: float = 30
             "tick_timeouts": timeouts}
 
 
+def _timed_cli(args: list[str], timeout: float) -> float:
+    """Wall time of ``python ARGS`` from the command to exit; raises if it fails."""
+    proc: subprocess.Popen | None = None
+    try:
+        t0 = time.perf_counter()
+        proc = start(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        _, err = proc.communicate(timeout=timeout)
+        wall = time.perf_counter() - t0
+    finally:
+        if proc is not None:
+            stop([proc])
+    if proc.returncode != 0:
+        raise RuntimeError(f"python {' '.join(args)} exited with {proc.returncode}: "
+                           f"{err.decode(errors='replace')[-2000:]}")
+    return wall
+
+
 def paper_end_to_end(work: Path, duration: float | None = None, timeout: float = 300.0
                      ) -> dict[str, Any]:
     """Wall time of ``python -m fleet run configs/paper.yaml --out DIR --quiet`` (figures on),
-    split into start-up, simulation (summary.json wall_time_s) and the rest."""
+    split into start-up, simulation (summary.json wall_time_s) and the rest. To apportion the
+    rest, ``python -m fleet report DIR`` (redraw the figures alone) and a bare interpreter
+    start (``python -c pass``) are timed after it."""
     out_dir = work / f"paper-{time.monotonic_ns()}"
     extra = [] if duration is None else ["--duration", str(duration)]
     wall, summary = run_fleet_cli(ROOT / "configs" / "paper.yaml", out_dir, extra, timeout)
     startup = summary["wall_time_s"]["startup"]
     sim = summary["wall_time_s"]["simulation"]
     ticks = summary["ticks_completed"]
+    redraw = _timed_cli(["-m", "fleet", "report", str(out_dir)], timeout)
+    python = _timed_cli(["-c", "pass"], timeout)
     return {"duration_s": duration if duration is not None else ticks * summary.get("dt", 0.01),
             "ticks": summary["ticks_completed"], "total_s": wall, "startup_s": startup,
             "simulation_s": sim, "rest_s": wall - startup - sim,
+            "figures_redraw_s": redraw, "python_start_s": python,
             "figures": sorted(p.name for p in (out_dir / "figures").glob("*.png"))}
 
 
@@ -119,8 +163,8 @@ def realtime_at_scale(n: int, duration: float, work: Path, dt: float = 0.02,
 
     While it runs, /proc is sampled: VmRSS of every robot process (largest seen) and
     utime + stime of every process of the fleet over the simulation (first sample after
-    states.csv appears to the last sample before summary.json does). The whole command's
-    CPU (every process, start to exit) comes from getrusage(RUSAGE_CHILDREN).
+    states.csv has rows past its header, last sample before summary.json appears). The
+    whole command's CPU (every process, start to exit) is getrusage(RUSAGE_CHILDREN).
     """
     tag = f"rt-n{n}-{time.monotonic_ns()}"
     config = write_column_config(work / f"{tag}.yaml", n, dt=dt, duration=duration,
@@ -133,12 +177,12 @@ def realtime_at_scale(n: int, duration: float, work: Path, dt: float = 0.02,
     window: list[float] = []
     proc: subprocess.Popen | None = None
     try:
-        t0 = time.perf_counter()
+        t0, t0_wall = time.perf_counter(), time.time()
         proc = start(["-m", "fleet", "run", str(config), "--out", str(out_dir), "--quiet",
                       "--no-figures"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         deadline = time.monotonic() + timeout
         while proc.poll() is None and time.monotonic() < deadline:
-            simulating = ((out_dir / "states.csv").exists()
+            simulating = (_size(out_dir / "states.csv") > FIRST_ROWS_BYTES
                           and not (out_dir / "summary.json").exists())
             now = time.perf_counter()
             for pid in [proc.pid, *descendants(proc.pid)]:
@@ -182,5 +226,6 @@ def realtime_at_scale(n: int, duration: float, work: Path, dt: float = 0.02,
         "cpu_sample_window_s": span,
         "cpu_total_s": cpu_total,
         "startup_s": summary["wall_time_s"]["startup"],
+        "command_to_all_alive_s": command_to_all_alive(out_dir, t0_wall),
         "nproc": os.cpu_count(),
     }

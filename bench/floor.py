@@ -9,6 +9,10 @@ follower) then ``cmd``; the tick ends when the world has all N commands, and the
 the next one at once. No controller, no validation, no recording, no queue between the Zenoh
 callback and the work: the callback that completes a tick does the next step itself.
 
+``--queued`` adds the one structural step the fleet's processes take per message: the Zenoh
+callback only puts the payload in a `queue.SimpleQueue` and the main thread does the work
+(as `fleet.world_node` and `robots.node` do), so its cost can be told apart from the rest.
+
 ``python -m bench.floor world|robot ...`` are the processes; `run_floor` starts them.
 """
 
@@ -17,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import queue
 import secrets
 import subprocess
 import sys
@@ -94,6 +99,33 @@ def _zenoh_config(listen: str | None, connect: str | None) -> Any:
     return conf
 
 
+Handler = Any  # Callable[[bytes], None]
+
+
+def _callback(handler: Handler, inbox: queue.SimpleQueue | None) -> Any:
+    """A Zenoh callback that runs `handler(payload)`, or queues it for the main thread."""
+    if inbox is None:
+        return lambda sample: handler(sample.payload.to_bytes())
+    return lambda sample: inbox.put((handler, sample.payload.to_bytes()))
+
+
+def _serve(inbox: queue.SimpleQueue | None, stop: threading.Event, timeout: float) -> bool:
+    """Wait up to `timeout` for `stop`, running queued handlers meanwhile; True if stopped."""
+    if inbox is None:
+        return stop.wait(timeout)
+    deadline = time.monotonic() + timeout
+    while not stop.is_set():
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return False
+        try:
+            handler, payload = inbox.get(timeout=remaining)
+        except queue.Empty:
+            return stop.is_set()
+        handler(payload)
+    return True
+
+
 def _wait_for(predicate: Any, timeout: float, what: str) -> None:
     deadline = time.monotonic() + timeout
     while not predicate():
@@ -103,7 +135,8 @@ def _wait_for(predicate: Any, timeout: float, what: str) -> None:
 
 
 def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
-               sensor_bytes: int, head_sensor_bytes: int, dt: float = 0.01) -> dict[str, Any]:
+               sensor_bytes: int, head_sensor_bytes: int, queued: bool = False,
+               dt: float = 0.01) -> dict[str, Any]:
     """The hub: runs `warmup + ticks` lockstep ticks; returns the measured tick times."""
     import zenoh
 
@@ -115,6 +148,7 @@ def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
     ends: list[float] = [0.0] * total
     starts: list[float] = [0.0] * total
     sensor_pubs: list[Any] = []
+    inbox: queue.SimpleQueue | None = queue.SimpleQueue() if queued else None
 
     def begin(k: int) -> None:  # called with the lock held
         state["tick"], state["count"] = k, 0
@@ -123,8 +157,8 @@ def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
         for j, pub in enumerate(sensor_pubs, start=1):
             pub.put(sensor_payload(k, t, j == 1, head_sensor_bytes if j == 1 else sensor_bytes))
 
-    def on_cmd(sample: zenoh.Sample) -> None:
-        k = msgpack.unpackb(sample.payload.to_bytes())["tick"]
+    def on_cmd(payload: bytes) -> None:
+        k = msgpack.unpackb(payload)["tick"]
         with lock:
             if k != state["tick"]:
                 return
@@ -145,7 +179,7 @@ def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
                 alive.discard(str(sample.key_expr))
 
     with zenoh.open(_zenoh_config(endpoint, None)) as session, \
-            session.declare_subscriber(f"{prefix}/robot/*/cmd", on_cmd), \
+            session.declare_subscriber(f"{prefix}/robot/*/cmd", _callback(on_cmd, inbox)), \
             session.liveliness().declare_subscriber(f"{prefix}/alive/robot/*", on_alive,
                                                     history=True), \
             session.declare_publisher(f"{prefix}/world/control") as control:
@@ -160,7 +194,7 @@ def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
             with lock:
                 begin(0)
             last, last_tick = time.monotonic(), 0
-            while not done.wait(0.05):
+            while not _serve(inbox, done, 0.05):
                 if state["tick"] != last_tick:
                     last, last_tick = time.monotonic(), state["tick"]
                 elif time.monotonic() - last > STALL_TIMEOUT_S:
@@ -176,7 +210,7 @@ def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
 
 
 def robot_main(prefix: str, n: int, robot: int, endpoint: str, command_bytes: int,
-               lead_bytes: int, lifetime: float) -> None:
+               lead_bytes: int, lifetime: float, queued: bool = False) -> None:
     """One robot: answers every sensor tick (after its leader's lead of the same tick)."""
     import zenoh
 
@@ -186,6 +220,7 @@ def robot_main(prefix: str, n: int, robot: int, endpoint: str, command_bytes: in
     sensors: set[int] = set()
     leads: set[int] = set()
     pubs: dict[str, Any] = {}
+    inbox: queue.SimpleQueue | None = queue.SimpleQueue() if queued else None
 
     def answer(k: int) -> None:  # called with the lock held
         t = k * 0.01
@@ -199,8 +234,8 @@ def robot_main(prefix: str, n: int, robot: int, endpoint: str, command_bytes: in
             leads.discard(k)
             answer(k)
 
-    def on_sensor(sample: zenoh.Sample) -> None:
-        k = msgpack.unpackb(sample.payload.to_bytes())["tick"]
+    def on_sensor(payload: bytes) -> None:
+        k = msgpack.unpackb(payload)["tick"]
         with lock:
             if head:
                 answer(k)
@@ -208,8 +243,8 @@ def robot_main(prefix: str, n: int, robot: int, endpoint: str, command_bytes: in
                 sensors.add(k)
                 try_answer(k)
 
-    def on_lead(sample: zenoh.Sample) -> None:
-        k = msgpack.unpackb(sample.payload.to_bytes())["tick"]
+    def on_lead(payload: bytes) -> None:
+        k = msgpack.unpackb(payload)["tick"]
         with lock:
             leads.add(k)
             try_answer(k)
@@ -218,11 +253,13 @@ def robot_main(prefix: str, n: int, robot: int, endpoint: str, command_bytes: in
         end.set()
 
     with zenoh.open(_zenoh_config(None, endpoint)) as session, \
-            session.declare_subscriber(f"{prefix}/world/sensor/{robot}", on_sensor), \
+            session.declare_subscriber(f"{prefix}/world/sensor/{robot}",
+                                       _callback(on_sensor, inbox)), \
             session.declare_subscriber(f"{prefix}/world/control", on_control):
         lead_sub = None
         if not head:
-            lead_sub = session.declare_subscriber(f"{prefix}/robot/{robot - 1}/lead", on_lead)
+            lead_sub = session.declare_subscriber(f"{prefix}/robot/{robot - 1}/lead",
+                                                  _callback(on_lead, inbox))
         try:
             pubs["cmd"] = session.declare_publisher(f"{prefix}/robot/{robot}/cmd")
             if has_follower:
@@ -230,7 +267,7 @@ def robot_main(prefix: str, n: int, robot: int, endpoint: str, command_bytes: in
             _wait_for(lambda: all(p.matching_status.matching for p in pubs.values()),
                       STARTUP_TIMEOUT_S, f"robot {robot}: no subscriber")
             with session.liveliness().declare_token(f"{prefix}/alive/robot/{robot}"):
-                end.wait(lifetime)
+                _serve(inbox, end, lifetime)
         finally:
             if lead_sub is not None:
                 lead_sub.undeclare()
@@ -254,12 +291,14 @@ def message_sizes() -> dict[str, int]:
             "lead": max(own["lead"], fleet.get("lead") or 0)}
 
 
-def run_floor(n: int, ticks: int, warmup: int = 20, timeout: float = 120.0) -> dict[str, Any]:
+def run_floor(n: int, ticks: int, warmup: int = 20, timeout: float = 120.0,
+              queued: bool = False) -> dict[str, Any]:
     """Start the floor's world and N robots as processes, run it, stop them all."""
     prefix = f"bench/floor-{secrets.token_hex(4)}"
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
     sizes = message_sizes()
-    common = ["-m", "bench.floor", "--prefix", prefix, "--n", str(n), "--endpoint", endpoint]
+    common = ["-m", "bench.floor", "--prefix", prefix, "--n", str(n), "--endpoint", endpoint,
+              *(["--queued"] if queued else [])]
     procs: list[subprocess.Popen] = []
     try:
         world = start([*common, "world", "--ticks", str(ticks), "--warmup", str(warmup),
@@ -277,6 +316,7 @@ def run_floor(n: int, ticks: int, warmup: int = 20, timeout: float = 120.0) -> d
                                f"{err.decode(errors='replace')[-2000:]}")
         result = json.loads(out.decode().strip().splitlines()[-1])
         result["message_bytes"] = sizes
+        result["queued"] = queued
         return result
     finally:
         stop(procs)
@@ -287,6 +327,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--prefix", required=True)
     p.add_argument("--n", type=int, required=True)
     p.add_argument("--endpoint", required=True)
+    p.add_argument("--queued", action="store_true",
+                   help="callbacks queue to the main thread, as the fleet's processes do")
     sub = p.add_subparsers(dest="role", required=True)
     w = sub.add_parser("world")
     w.add_argument("--ticks", type=int, required=True)
@@ -302,14 +344,14 @@ def main(argv: list[str] | None = None) -> int:
     die_with_parent()
     if args.role == "world":
         result = world_main(args.prefix, args.n, args.ticks, args.warmup, args.endpoint,
-                            args.sensor_bytes, args.sensor_head_bytes)
+                            args.sensor_bytes, args.sensor_head_bytes, args.queued)
         if not all(math.isfinite(x) and x > 0 for x in result["tick_s"]):
             print("non-positive tick time", file=sys.stderr)
             return 1
         print(json.dumps(result))
     else:
         robot_main(args.prefix, args.n, args.id, args.endpoint, args.command_bytes,
-                   args.lead_bytes, args.lifetime)
+                   args.lead_bytes, args.lifetime, args.queued)
     return 0
 
 

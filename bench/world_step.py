@@ -133,6 +133,20 @@ def bench_world_step(m: int, batches: int = 7, min_batch_s: float = 0.02, seed: 
             "relative_ratio": rel_s / rel_floor_s, "relative_max_abs_diff": rel_err}
 
 
+def _column_of(m: int, template: Any) -> Any:
+    """A parsed 3-robot column config grown to M robots by copying its last follower (past
+    32 robots the default CAN node ids leave 0..63 and the reader refuses the config; the
+    numerics do not care)."""
+    import dataclasses
+
+    follower = template.robots[-1]
+    robots = [template.robots[0]] + [
+        dataclasses.replace(follower, id=j, pose=(-(j - 1) * 1.0, 0.0, 0.0),
+                            a=1.0 + 2.0 * (j - 2) / m)
+        for j in range(2, m + 1)]
+    return dataclasses.replace(template, robots=tuple(robots))
+
+
 def bench_backend_tick(m: int, batches: int = 5, min_batch_s: float = 0.02) -> dict[str, Any]:
     """`SimWorld.sense` + `SimWorld.actuate` per tick at M robots: the world's whole step
     (numpy plus the per-robot Python objects it hands to the protocol layer). Best effort:
@@ -142,7 +156,7 @@ def bench_backend_tick(m: int, batches: int = 5, min_batch_s: float = 0.02) -> d
         from fleet.config import parse_config
         from sim_world.backend import SimWorld
 
-        world = SimWorld(parse_config(column_config(m), f"<bench column {m}>"))
+        world = SimWorld(_column_of(m, parse_config(column_config(3), "<bench column>")))
         commands = {r: (0.3, 0.01) for r in world.robot_ids}
         state = {"k": 0}
 

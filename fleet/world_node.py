@@ -56,6 +56,7 @@ from fleet.contract import (
     sensor_link,
 )
 from fleet.faults import SensorFaults, fault_event
+from fleet.inbox import Inbox
 from fleet.links import LinkCounters, OutLink, merge_link_counts
 from fleet.recorder import RunRecorder, last_recorded_tick
 from fleet.world_api import WorldBackend
@@ -89,16 +90,6 @@ class WorldStats:
         table[robot] = table.get(robot, 0) + 1
 
 
-def install_stop_handlers(inbox: queue.SimpleQueue) -> None:
-    """SIGINT/SIGTERM put a stop item in the inbox (SimpleQueue.put is signal-safe)."""
-
-    def handler(signum: int, _frame: object) -> None:
-        inbox.put(("stop", signal.Signals(signum).name, b""))
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, handler)
-
-
 class WorldNode:
     """One world process's state; `run()` drives it start to end."""
 
@@ -111,7 +102,7 @@ class WorldNode:
         self.progress = progress
         self.resume = resume
         self.robot_ids = backend.robot_ids
-        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.inbox = Inbox()
         self.counters = LinkCounters()
         self.stats = WorldStats()
         self.alive: set[int] = set()
@@ -138,20 +129,6 @@ class WorldNode:
         self._events_file: TextIO | None = None
 
     # --- inbox ---------------------------------------------------------------------------
-
-    def _push(self, kind: str) -> Callable[[zenoh.Sample], None]:
-        def callback(sample: zenoh.Sample) -> None:
-            self.inbox.put((kind, str(sample.key_expr), sample.payload.to_bytes()))
-        return callback
-
-    def _on_alive(self, sample: zenoh.Sample) -> None:
-        kind = "joined" if sample.kind == zenoh.SampleKind.PUT else "left"
-        self.inbox.put((kind, str(sample.key_expr), b""))
-
-    def _match_callback(self, robot: int) -> Callable[[zenoh.MatchingStatus], None]:
-        def callback(status: zenoh.MatchingStatus) -> None:
-            self.inbox.put(("matched" if status.matching else "unmatched", str(robot), b""))
-        return callback
 
     def _handle(self, item: tuple[str, str, bytes], pending: dict[int, CommandMsg] | None
                 ) -> None:
@@ -309,10 +286,10 @@ class WorldNode:
             enter = stack.enter_context
             self._events_file = enter(open(self.out_dir / "events.jsonl",
                                            "a" if self.resume else "w"))
-            enter(session.declare_subscriber(self.keys.all_commands(), self._push("cmd")))
+            enter(session.declare_subscriber(self.keys.all_commands(), self.inbox.samples("cmd")))
             self.can_rx: dict[int, OutLink] = {}
             if self.config.can.enabled:
-                enter(session.declare_subscriber(self.keys.all_can_tx(), self._push("can")))
+                enter(session.declare_subscriber(self.keys.all_can_tx(), self.inbox.samples("can")))
                 for robot in self.robot_ids:
                     name = can_rx_link(robot)
                     self.can_rx[robot] = OutLink(
@@ -320,13 +297,13 @@ class WorldNode:
                         self.counters, self.config.faults.build_link(name, self.config.seed))
                 self.can_log = enter(_open_can_log(self.out_dir, self.config.can.log,
                                                    self.resume))
-            enter(session.declare_subscriber(self.keys.all_stats(), self._push("stats")))
+            enter(session.declare_subscriber(self.keys.all_stats(), self.inbox.samples("stats")))
             enter(session.liveliness().declare_subscriber(
-                self.keys.alive_robots(), self._on_alive, history=True))
+                self.keys.alive_robots(), self.inbox.tokens("joined", "left"), history=True))
             sensors = {}
             for robot in self.robot_ids:
                 pub = enter(session.declare_publisher(self.keys.sensor(robot)))
-                enter(pub.declare_matching_listener(self._match_callback(robot)))
+                enter(pub.declare_matching_listener(self.inbox.matching(str(robot))))
                 if pub.matching_status.matching:
                     self.matched.add(robot)
                 name = sensor_link(robot)
@@ -576,7 +553,7 @@ def main(config: ScenarioConfig, *, run_id: str, out_dir: Path, options: Session
         backend = SimWorld(config)
     node = WorldNode(config, backend, Keys(run_id), Path(out_dir), progress, resume)
     if handle_signals:
-        install_stop_handlers(node.inbox)
+        node.inbox.stop_on_signals()
     try:
         with zenoh.open(make_config(options)) as session:
             return node.run(session, startup_timeout)

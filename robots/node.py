@@ -23,7 +23,6 @@ import os
 import queue
 import signal
 import time
-from collections.abc import Callable
 
 import zenoh
 
@@ -60,6 +59,7 @@ from fleet.contract import (
     newest,
     sensor_link,
 )
+from fleet.inbox import Inbox
 from fleet.links import LinkCounters, OutLink
 from fleet.zenoh_conf import SessionOptions, make_config
 from robots.control import create_controller, formation_errors
@@ -90,7 +90,7 @@ class RobotNode:
                                                 self.spec.d, c.k1, c.k2)  # type: ignore[arg-type]
         self.kill_windows = [(f.kill_at, f.down_until) for f in config.faults.processes
                              if f.robot_id == robot_id]
-        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.inbox = Inbox()
         self.counters = LinkCounters()
         self.sensor_buffer: dict[int, SensorMsg] = {}
         self.lead_ticks: set[int] = set()
@@ -104,26 +104,6 @@ class RobotNode:
         self.done = False
         self.use_can = config.can.enabled
         self.axis_errors: dict[int, int] = {}  # node id -> last axis_error of its heartbeat
-
-    def _push(self, kind: str) -> Callable[[zenoh.Sample], None]:
-        def callback(sample: zenoh.Sample) -> None:
-            self.inbox.put((kind, str(sample.key_expr), sample.payload.to_bytes()))
-        return callback
-
-    def _on_match(self, name: str) -> Callable[[zenoh.MatchingStatus], None]:
-        def callback(status: zenoh.MatchingStatus) -> None:
-            self.inbox.put(("matched" if status.matching else "unmatched", name, b""))
-        return callback
-
-    def _on_token(self, name: str) -> Callable[[zenoh.Sample], None]:
-        def callback(sample: zenoh.Sample) -> None:
-            up = sample.kind == zenoh.SampleKind.PUT
-            self.inbox.put(("matched" if up else "unmatched", name, b""))
-        return callback
-
-    def _on_leader_alive(self, sample: zenoh.Sample) -> None:
-        kind = "leader_joined" if sample.kind == zenoh.SampleKind.PUT else "leader_left"
-        self.inbox.put((kind, str(sample.key_expr), b""))
 
     # --- computing -----------------------------------------------------------------------
 
@@ -313,38 +293,40 @@ class RobotNode:
     def run(self, session: zenoh.Session, startup_timeout: float) -> None:
         keys = self.keys
         seed = self.config.seed
+        inbox = self.inbox
         with contextlib.ExitStack() as stack:
             enter = stack.enter_context
-            enter(session.declare_subscriber(keys.sensor(self.id), self._push("sensor")))
-            enter(session.declare_subscriber(keys.control(), self._push("control")))
+            enter(session.declare_subscriber(keys.sensor(self.id), inbox.samples("sensor")))
+            enter(session.declare_subscriber(keys.control(), inbox.samples("control")))
             if not self.is_head:
-                enter(session.declare_subscriber(keys.lead(self.leader), self._push("lead")))
+                enter(session.declare_subscriber(keys.lead(self.leader), inbox.samples("lead")))
                 enter(session.liveliness().declare_subscriber(
-                    keys.alive_robot(self.leader), self._on_leader_alive))
+                    keys.alive_robot(self.leader), inbox.tokens("leader_joined", "leader_left")))
             wanted = {"cmd"}
             if self.use_can:
-                enter(session.declare_subscriber(keys.can_rx(self.id), self._push("can_rx")))
+                enter(session.declare_subscriber(keys.can_rx(self.id), inbox.samples("can_rx")))
             cmd_pub = enter(session.declare_publisher(
                 keys.can_tx(self.id) if self.use_can else keys.command(self.id)))
-            enter(cmd_pub.declare_matching_listener(self._on_match("cmd")))
+            enter(cmd_pub.declare_matching_listener(inbox.matching("cmd")))
             name = can_tx_link(self.id) if self.use_can else command_link(self.id)
             self.cmd_out = OutLink(name, cmd_pub, self.counters,
                                    self.config.faults.build_link(name, seed))
             if self.has_follower:
                 wanted.add("lead")
                 lead_pub = enter(session.declare_publisher(keys.lead(self.id)))
-                enter(lead_pub.declare_matching_listener(self._on_match("lead")))
+                enter(lead_pub.declare_matching_listener(inbox.matching("lead")))
                 name = lead_link(self.id, self.id + 1)
                 self.lead_out = OutLink(name, lead_pub, self.counters,
                                         self.config.faults.build_link(name, seed))
             # A match alone proves little (a recorder's `**` matches every key); a process
             # declares its token after its subscriptions, so its token proves them.
             enter(session.liveliness().declare_subscriber(
-                keys.alive_world(), self._on_token("world"), history=True))
+                keys.alive_world(), inbox.tokens("matched", "unmatched", "world"), history=True))
             wanted.add("world")
             if self.has_follower:
                 enter(session.liveliness().declare_subscriber(
-                    keys.alive_robot(self.id + 1), self._on_token("follower"), history=True))
+                    keys.alive_robot(self.id + 1),
+                    inbox.tokens("matched", "unmatched", "follower"), history=True))
                 wanted.add("follower")
             self._wait_for_subscribers(wanted, startup_timeout)
             # Alive only once the world and the follower hear us: nothing sent is lost.
@@ -390,17 +372,7 @@ class RobotNode:
             else:
                 early.append((kind, name, payload))
         for item in early:
-            self.inbox.put(item)
-
-
-def install_stop_handlers(inbox: queue.SimpleQueue) -> None:
-    """SIGINT/SIGTERM put a stop item in the inbox (SimpleQueue.put is signal-safe)."""
-
-    def handler(signum: int, _frame: object) -> None:
-        inbox.put(("stop", signal.Signals(signum).name, b""))
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, handler)
+            self.inbox.queue.put(item)
 
 
 def main(config: ScenarioConfig, robot_id: int, *, run_id: str, options: SessionOptions,
@@ -408,6 +380,6 @@ def main(config: ScenarioConfig, robot_id: int, *, run_id: str, options: Session
     """Serve one robot until the world ends the run or a signal stops it."""
     node = RobotNode(config, robot_id, Keys(run_id))
     if handle_signals:
-        install_stop_handlers(node.inbox)
+        node.inbox.stop_on_signals()
     with zenoh.open(make_config(options)) as session:
         node.run(session, startup_timeout)

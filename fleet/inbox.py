@@ -1,0 +1,57 @@
+"""One process's inbox: every Zenoh callback and signal becomes an item in one queue, so
+the process's state is touched by its main thread only.
+
+Items are ``(kind, key, payload)``. `queue.SimpleQueue.put` is reentrant, which makes it
+safe from a signal handler and from Zenoh's callback threads alike.
+"""
+
+from __future__ import annotations
+
+import queue
+import signal
+from collections.abc import Callable
+
+import zenoh
+
+Item = tuple[str, str, bytes]
+
+
+class Inbox:
+    def __init__(self) -> None:
+        self.queue: queue.SimpleQueue = queue.SimpleQueue()
+
+    def put(self, kind: str, key: str = "", payload: bytes = b"") -> None:
+        self.queue.put((kind, key, payload))
+
+    def get(self, timeout: float) -> Item:
+        """The next item; raises queue.Empty after `timeout` s."""
+        return self.queue.get(timeout=timeout)
+
+    def samples(self, kind: str) -> Callable[[zenoh.Sample], None]:
+        """A subscriber callback: each sample becomes (kind, key, payload bytes)."""
+        def callback(sample: zenoh.Sample) -> None:
+            self.queue.put((kind, str(sample.key_expr), sample.payload.to_bytes()))
+        return callback
+
+    def tokens(self, up: str, down: str, name: str | None = None
+               ) -> Callable[[zenoh.Sample], None]:
+        """A liveliness callback: a token's PUT becomes `up`, its DELETE `down`; the key is
+        the token's, or `name` if given."""
+        def callback(sample: zenoh.Sample) -> None:
+            kind = up if sample.kind == zenoh.SampleKind.PUT else down
+            self.queue.put((kind, name or str(sample.key_expr), b""))
+        return callback
+
+    def matching(self, name: str) -> Callable[[zenoh.MatchingStatus], None]:
+        """A matching-listener callback: ("matched" | "unmatched", name)."""
+        def callback(status: zenoh.MatchingStatus) -> None:
+            self.queue.put(("matched" if status.matching else "unmatched", name, b""))
+        return callback
+
+    def stop_on_signals(self) -> None:
+        """SIGINT/SIGTERM become a ("stop", signal name) item."""
+        def handler(signum: int, _frame: object) -> None:
+            self.queue.put(("stop", signal.Signals(signum).name, b""))
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, handler)

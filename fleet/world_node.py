@@ -23,6 +23,7 @@ import math
 import os
 import queue
 import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -117,6 +118,10 @@ class WorldNode:
         self.first_tick = 0
         self.held = {r: Command(-1, -math.inf, 0.0, 0.0) for r in self.robot_ids}
         self.frames_in: dict[int, list[CanMsg]] = {}  # CAN envelopes for the next step
+        # The answers to the open tick (None between ticks), filled by Zenoh's callback
+        # thread; `lock` guards them and everything that thread touches.
+        self.pending: dict[int, CommandMsg | CanMsg] | None = None
+        self.lock = threading.Lock()
         self._followers = np.arange(1, len(config.robots))  # indices into the pose array
         self._leaders = self._followers - 1
         self._d = np.array([r.d for r in config.robots[1:]])
@@ -130,17 +135,27 @@ class WorldNode:
 
     # --- inbox ---------------------------------------------------------------------------
 
-    def _handle(self, item: tuple[str, str, bytes], pending: dict[int, CommandMsg] | None
-                ) -> None:
-        """Apply one inbox item to the state; answers to the open tick go to `pending`."""
+    def _on_answer(self, kind: str) -> Callable[[zenoh.Sample], None]:
+        """Robots' answers are taken in Zenoh's callback thread, under the lock: the main
+        thread is woken once per tick, when the barrier is complete, not once per robot."""
+        def callback(sample: zenoh.Sample) -> None:
+            with self.lock:
+                self._handle_command(kind, str(sample.key_expr), sample.payload.to_bytes(),
+                                     self.pending)
+                if self.pending is not None and self.pending.keys() >= self.active:
+                    self.inbox.put("barrier")
+        return callback
+
+    def _handle(self, item: tuple[str, str, bytes]) -> None:
+        """Apply one inbox item (control plane: liveliness, stats, signals) to the state."""
         kind, key, payload = item
         if kind == "stop":
             raise RunStopped(key)
-        if kind in ("cmd", "can"):
-            self._handle_command(kind, key, payload, pending)
-        elif kind in ("joined", "left"):
-            self._handle_liveliness(kind, key)
+        if kind in ("joined", "left"):
+            with self.lock:
+                self._handle_liveliness(kind, key)
         elif kind in ("matched", "unmatched"):
+            self._handle_liveliness(kind, key)
             (self.matched.add if kind == "matched" else self.matched.discard)(int(key))
         elif kind == "stats":
             try:
@@ -209,20 +224,34 @@ class WorldNode:
             self.lost.append(f"robot {robot} left at t={t:.3f} s (tick {self.tick})")
             log.error("robot %d lost at t=%.3f s: going on without it", robot, t)
 
-    def _wait(self, until: Callable[[], bool], timeout: float,
-              pending: dict[int, CommandMsg] | None = None) -> bool:
+    def _holds(self, until: Callable[[], bool]) -> bool:
+        with self.lock:
+            return until()
+
+    def _wait(self, until: Callable[[], bool], timeout: float) -> bool:
         """Handle inbox items until `until()` holds or `timeout` s pass; True if it holds."""
         deadline = time.monotonic() + timeout
-        while not until():
+        while not self._holds(until):
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return False
             try:
                 item = self.inbox.get(timeout=remaining)
             except queue.Empty:
-                return until()
-            self._handle(item, pending)
+                return self._holds(until)
+            self._handle(item)
         return True
+
+    def _open_tick(self, k: int) -> None:
+        with self.lock:
+            self.tick = k
+            self.pending = {}
+
+    def _close_tick(self) -> dict[int, CommandMsg | CanMsg]:
+        """The answers of the tick; what arrives from now on is late."""
+        with self.lock:
+            pending, self.pending = self.pending or {}, None
+            return pending
 
     # --- events and the launcher -----------------------------------------------------------
 
@@ -286,10 +315,10 @@ class WorldNode:
             enter = stack.enter_context
             self._events_file = enter(open(self.out_dir / "events.jsonl",
                                            "a" if self.resume else "w"))
-            enter(session.declare_subscriber(self.keys.all_commands(), self.inbox.samples("cmd")))
+            enter(session.declare_subscriber(self.keys.all_commands(), self._on_answer("cmd")))
             self.can_rx: dict[int, OutLink] = {}
             if self.config.can.enabled:
-                enter(session.declare_subscriber(self.keys.all_can_tx(), self.inbox.samples("can")))
+                enter(session.declare_subscriber(self.keys.all_can_tx(), self._on_answer("can")))
                 for robot in self.robot_ids:
                     name = can_rx_link(robot)
                     self.can_rx[robot] = OutLink(
@@ -397,35 +426,34 @@ class WorldNode:
 
     def _run_lockstep(self, sensors: dict[int, OutLink], recorder: RunRecorder,
                       startup_timeout: float) -> None:
-        pending: dict[int, CommandMsg] = {}
         for k in range(self.first_tick, self.config.n_ticks):
-            self.tick = k
             t = k * self.config.dt
+            self._open_tick(k)
             self._process_faults_at(t, startup_timeout)
             self._publish_sensors(sensors, k, t)
-            pending.clear()
             # `active` shrinks when a robot dies mid-tick: the tick ends without it.
-            if not self._wait(lambda: pending.keys() >= self.active, self.config.tick_timeout,
-                              pending):
-                for robot in self.active - pending.keys():
+            if not self._wait(lambda: self.pending.keys() >= self.active,
+                              self.config.tick_timeout):
+                with self.lock:
+                    missing = sorted(self.active - self.pending.keys())
+                for robot in missing:
                     self.stats.bump(self.stats.tick_timeouts, robot)
-                log.warning("tick %d: no answer from %s within %g s", k,
-                            sorted(self.active - pending.keys()), self.config.tick_timeout)
-            self._step(pending, t, recorder)
+                log.warning("tick %d: no answer from %s within %g s", k, missing,
+                            self.config.tick_timeout)
+            self._step(self._close_tick(), t, recorder)
 
     def _run_realtime(self, sensors: dict[int, OutLink], recorder: RunRecorder) -> None:
         dt = self.config.dt
         start = time.monotonic() - self.first_tick * dt
-        pending: dict[int, CommandMsg] = {}
         for k in range(self.first_tick, self.config.n_ticks):
-            self.tick = k
             t = k * dt
+            self._open_tick(k)
             self._process_faults_at(t, 0.0)
             self._publish_sensors(sensors, k, t)
             # Answers to tick k arrive during the period; whatever is in by the next tick
             # boundary applies over it.
-            self._wait(lambda: False, max(0.0, start + (k + 1) * dt - time.monotonic()),
-                       pending)
+            self._wait(lambda: False, max(0.0, start + (k + 1) * dt - time.monotonic()))
+            pending = self._close_tick()
             for robot in self.robot_ids:
                 msg = pending.get(robot)
                 if msg is None or msg.tick < k:
@@ -455,10 +483,11 @@ class WorldNode:
               recorder: RunRecorder) -> None:
         ellipses: dict[int, float] = {}
         sent: dict[int, tuple[float, float]] = {}
-        for robot, envelopes in self.frames_in.items():
+        with self.lock:
+            frames_in, self.frames_in = self.frames_in, {}
+        for robot, envelopes in frames_in.items():
             for envelope in envelopes:
                 self._deliver_frames(robot, envelope, t)
-        self.frames_in.clear()
         for robot, msg in pending.items():
             if not isinstance(msg, CanMsg):
                 fresh = newest(msg.commands)

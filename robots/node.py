@@ -22,7 +22,9 @@ import math
 import os
 import queue
 import signal
+import threading
 import time
+from collections.abc import Callable
 
 import zenoh
 
@@ -67,6 +69,8 @@ from robots.trajectory import create_trajectory
 
 log = logging.getLogger("fleet.robot")
 
+LEAD_GRACE_S = 0.5  # s of wall time to wait for the lead of a leader seen to go
+
 
 class RobotNode:
     """The state of one robot process; `run()` serves until the run ends or a signal."""
@@ -103,6 +107,11 @@ class RobotNode:
         self.stopped_for_silence = False
         self.done = False
         self.use_can = config.can.enabled
+        self.lock = threading.Lock()  # the state, shared by Zenoh's callback threads
+        self.leader_gone = False
+        self.lead_grace_until: float | None = None
+        self.serving = False  # alive: data is handled as it arrives
+        self.last_heard = time.monotonic()
         self.axis_errors: dict[int, int] = {}  # node id -> last axis_error of its heartbeat
 
     # --- computing -----------------------------------------------------------------------
@@ -163,7 +172,14 @@ class RobotNode:
             lead_passed = any(k > tick for k in self.lead_ticks)
             if (msg.lead_expected and not self.is_head and tick not in self.lead_ticks
                     and tick not in self.abandoned_ticks and not lead_passed):
+                if self.leader_gone and self.lead_grace_until is None:
+                    # The world expects the lead but we saw the leader go: either it died
+                    # after the world sent this tick (the lead never comes) or it came back
+                    # and its token has not reached us yet (the lead comes). Wait a grace
+                    # period for the lead: both cases then end the same way in every run.
+                    self.lead_grace_until = time.monotonic() + LEAD_GRACE_S
                 return
+            self.lead_grace_until = None
             del self.sensor_buffer[tick]
             self.lead_ticks = {k for k in self.lead_ticks if k > tick}
             self.abandoned_ticks = {k for k in self.abandoned_ticks if k > tick}
@@ -180,6 +196,22 @@ class RobotNode:
 
     # --- inbox ---------------------------------------------------------------------------
 
+    def _on_data(self, kind: str) -> Callable[[zenoh.Sample], None]:
+        """Readings, leader velocities and driver frames are handled in Zenoh's callback
+        thread, under the lock: each hop down the column costs no thread hand-off. Before
+        the robot is alive they wait in the inbox."""
+        def callback(sample: zenoh.Sample) -> None:
+            item = (kind, str(sample.key_expr), sample.payload.to_bytes())
+            with self.lock:
+                if not self.serving:
+                    self.inbox.queue.put(item)
+                    return
+                self.last_heard = time.monotonic()
+                self._handle(*item)
+                if self.done:
+                    self.inbox.put("done")
+        return callback
+
     def _handle(self, kind: str, key: str, payload: bytes) -> None:
         if kind == "stop":
             log.info("robot %d: stopping on %s", self.id, key)
@@ -192,6 +224,7 @@ class RobotNode:
             self._handle_can_rx(key, payload)
         elif kind in ("leader_joined", "leader_left"):
             log.info("robot %d: leader %d %s", self.id, self.leader, kind.split("_")[1])
+            self.leader_gone = kind == "leader_left"
             if kind == "leader_left" and self.config.clock == "lockstep":
                 # Whatever tick we wait on, the lead will not come: answer with the stale
                 # leader velocity. Later ticks follow the world's `lead_expected`.
@@ -205,6 +238,14 @@ class RobotNode:
                 return
             log.info("robot %d: the world ended the run", self.id)
             self.done = True
+
+    def _on_leader_token(self, sample: zenoh.Sample) -> None:
+        kind = "leader_joined" if sample.kind == zenoh.SampleKind.PUT else "leader_left"
+        with self.lock:
+            if not self.serving:
+                self.inbox.put(kind)
+                return
+            self._handle(kind, str(sample.key_expr), b"")
 
     def _handle_sensor(self, key: str, payload: bytes) -> None:
         link = sensor_link(self.id)
@@ -296,15 +337,15 @@ class RobotNode:
         inbox = self.inbox
         with contextlib.ExitStack() as stack:
             enter = stack.enter_context
-            enter(session.declare_subscriber(keys.sensor(self.id), inbox.samples("sensor")))
-            enter(session.declare_subscriber(keys.control(), inbox.samples("control")))
+            enter(session.declare_subscriber(keys.sensor(self.id), self._on_data("sensor")))
+            enter(session.declare_subscriber(keys.control(), self._on_data("control")))
             if not self.is_head:
-                enter(session.declare_subscriber(keys.lead(self.leader), inbox.samples("lead")))
+                enter(session.declare_subscriber(keys.lead(self.leader), self._on_data("lead")))
                 enter(session.liveliness().declare_subscriber(
-                    keys.alive_robot(self.leader), inbox.tokens("leader_joined", "leader_left")))
+                    keys.alive_robot(self.leader), self._on_leader_token))
             wanted = {"cmd"}
             if self.use_can:
-                enter(session.declare_subscriber(keys.can_rx(self.id), inbox.samples("can_rx")))
+                enter(session.declare_subscriber(keys.can_rx(self.id), self._on_data("can_rx")))
             cmd_pub = enter(session.declare_publisher(
                 keys.can_tx(self.id) if self.use_can else keys.command(self.id)))
             enter(cmd_pub.declare_matching_listener(inbox.matching("cmd")))
@@ -332,15 +373,43 @@ class RobotNode:
             # Alive only once the world and the follower hear us: nothing sent is lost.
             enter(session.liveliness().declare_token(keys.alive_robot(self.id)))
             log.info("robot %d alive", self.id)
-            while not self.done:
-                try:
-                    item = self.inbox.get(timeout=self.safety.max_reading_age)
-                except queue.Empty:
-                    self._on_silence()
-                    continue
-                self._handle(*item)
+            with self.lock:
+                self.serving = True
+                self.last_heard = time.monotonic()
+            self._serve()
             session.put(keys.stats(self.id),
                         encode_stats(self.id, self._counters_with_faults(), self.last_error))
+
+    def _serve(self) -> None:
+        """The main thread keeps the control plane: signals, the end, and the silence
+        watchdog; the data arrives in the callback threads."""
+        limit = self.safety.max_reading_age
+        while True:
+            with self.lock:
+                if self.done:
+                    return
+                now = time.monotonic()
+                if self.lead_grace_until is not None and now >= self.lead_grace_until:
+                    self.abandoned_ticks |= set(self.sensor_buffer)
+                    self.lead_grace_until = None
+                    self._try_lockstep()
+                quiet = now - self.last_heard
+                if quiet >= limit:
+                    self._on_silence()
+                    self.last_heard = now
+                    quiet = 0.0
+                wait = limit - quiet
+                if self.lead_grace_until is not None:
+                    wait = min(wait, max(0.0, self.lead_grace_until - now))
+            try:
+                item = self.inbox.get(timeout=wait)
+            except queue.Empty:
+                continue
+            with self.lock:
+                if item[0] in ("sensor", "lead", "can_rx", "control", "leader_joined",
+                               "leader_left"):
+                    self.last_heard = time.monotonic()
+                self._handle(*item)
 
     def _counters_with_faults(self) -> dict[str, dict[str, int]]:
         outs = [self.cmd_out] + ([self.lead_out] if self.has_follower else [])

@@ -99,9 +99,11 @@ def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: floa
             "floor": floor,
             "floor_queued": floor_q,
             "fleet": {"runs": len(fleets[n]), "ticks": sum(r["ticks"] for r in fleets[n]),
-                      "mean_ms": 1e3 * fleet_mean, "p50_ms": None, "p99_ms": None,
-                      "percentiles_note": "the fleet exposes no per-tick wall times: "
-                                          "mean = summary wall_time_s.simulation / ticks",
+                      "mean_ms": 1e3 * fleet_mean,
+                      # the world's tick-to-tick wall times (summary tick_wall_ms), median
+                      # over the runs
+                      "p50_ms": _median_of(fleets[n], "p50_tick_s"),
+                      "p99_ms": _median_of(fleets[n], "p99_tick_s"),
                       "startup_s": statistics.median(r["startup_s"] for r in fleets[n]),
                       "tick_timeouts": sum(r["tick_timeouts"] for r in fleets[n])},
             "ratio_fleet_over_floor_mean": fleet_mean / floor_mean,
@@ -109,6 +111,11 @@ def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: floa
             "ratio_per_pair": paired,
         })
     return out
+
+
+def _median_of(runs: list[dict[str, Any]], key: str) -> float | None:
+    values = [r[key] for r in runs if r.get(key) is not None]
+    return 1e3 * statistics.median(values) if values else None
 
 
 def _children_cpu_s() -> float:
@@ -193,6 +200,12 @@ def _load(values: list[float]) -> str:
     return "/".join(f"{x:.2f}" for x in values)
 
 
+def _p50_p99(fleet: dict[str, Any]) -> str:
+    if fleet.get("p50_ms") is None:
+        return "n/a"
+    return f"{fleet['p50_ms']:.3f}/{fleet['p99_ms']:.3f}"
+
+
 def table(results: dict[str, Any]) -> str:
     m = results["meta"]
     lines = [f"machine: {m['nproc']} vCPU, {m['cpu_model']}; Python {m['python']}, "
@@ -207,11 +220,11 @@ def table(results: dict[str, Any]) -> str:
         f, q, g = row["floor"], row["floor_queued"], row["fleet"]
         lines.append(f"{row['n']:>4} {_ms(f['p50_ms']):>10} {_ms(f['p99_ms']):>10} "
                      f"{_ms(f['mean_ms']):>11} {_ms(q['p50_ms']):>11} {_ms(q['mean_ms']):>12} "
-                     f"{_ms(g['mean_ms']):>11} {'n/a*':>14} "
+                     f"{_ms(g['mean_ms']):>11} {_p50_p99(g):>14} "
                      f"{row['ratio_fleet_over_floor_mean']:>11.2f}x "
                      f"{row['ratio_fleet_over_floor_queued_mean']:>12.2f}x")
-    lines.append("   * the fleet exposes no per-tick wall times: its figure is the mean "
-                 "(summary wall_time_s.simulation / ticks); the ratio is mean over mean")
+    lines.append("   fleet p50/p99: the world's tick-to-tick wall times (summary tick_wall_ms); "
+                 "the ratios are mean over mean")
     lines.append("   +queue: the floor with the fleet's callback -> SimpleQueue -> main-thread "
                  "hand-off per message")
     if results["cpu_per_tick"]:

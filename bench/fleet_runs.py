@@ -114,9 +114,13 @@ def fleet_lockstep_tick(n: int, duration: float, work: Path, timeout: float = 30
         raise RuntimeError(f"fleet N={n}: {summary['outcome']}: {summary.get('error')}")
     sim = summary["wall_time_s"]["simulation"]
     timeouts = sum(summary["world"].get("tick_timeouts", {}).values())
-    return {"n": n, "ticks": ticks, "simulation_s": sim, "mean_tick_s": sim / ticks,
-            "startup_s": summary["wall_time_s"]["startup"], "command_wall_s": wall,
-            "tick_timeouts": timeouts}
+    out = {"n": n, "ticks": ticks, "simulation_s": sim, "mean_tick_s": sim / ticks,
+           "startup_s": summary["wall_time_s"]["startup"], "command_wall_s": wall,
+           "tick_timeouts": timeouts}
+    per_tick = summary.get("tick_wall_ms")  # the world's own tick-to-tick wall times
+    if per_tick:
+        out.update(p50_tick_s=per_tick["p50"] / 1e3, p99_tick_s=per_tick["p99"] / 1e3)
+    return out
 
 
 def _timed_cli(args: list[str], timeout: float) -> float:

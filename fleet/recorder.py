@@ -1,7 +1,8 @@
-"""The run folder: states.csv, errors.csv, summary.json, config.yaml.
+"""The run folder: states.csv, errors.csv, commands.csv, summary.json, config.yaml.
 
-Rows are flushed every tick, so a crash of any process leaves readable CSVs up to the last
-tick; the summary is rewritten at the end (and on a clean stop).
+Rows are flushed every 50 ms of wall time and at the end, so a crash of any process leaves
+readable CSVs up to a recent tick (a cut last line is never read as a row); the summary is
+written at the end (and on a clean stop).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import csv
 import json
 import math
 import os
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +25,7 @@ from fleet.config import ScenarioConfig
 STATES_HEADER = ["t", "robot", "x", "y", "theta", "v", "w"]
 COMMANDS_HEADER = ["t", "robot", "v", "w"]
 ERRORS_HEADER = ["t", "leader", "follower", "x_err", "y_err", "E", "ellipse"]
+FLUSH_PERIOD_S = 0.05  # wall time between flushes of the CSVs
 SETTLE_THRESHOLD = 0.05  # m: the summary's "time E first stays below" level
 LATE_WINDOW_START = 20.0  # s: the summary's "largest E after" instant
 
@@ -83,6 +86,7 @@ class RunRecorder:
         self.out_dir = Path(self.out_dir)
         self.pairs = [PairStats(r.id - 1, r.id) for r in self.config.robots[1:]]
         self._files: list[Any] = []
+        self._last_flush = 0.0
 
     def open(self) -> RunRecorder:
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -142,8 +146,16 @@ class RunRecorder:
             pair.update(t, e, ellipse)
             self._errors.writerow([t, pair.leader, pair.follower, float(x_err[n]),
                                    float(y_err[n]), e, ellipse])
-        for f in self._files:
-            f.flush()
+        self._maybe_flush()
+
+    def _maybe_flush(self) -> None:
+        """Flush at most every FLUSH_PERIOD_S of wall time: a crash loses no more than that,
+        and a tick costs no syscalls."""
+        now = time.monotonic()
+        if now - self._last_flush >= FLUSH_PERIOD_S:
+            for f in self._files:
+                f.flush()
+            self._last_flush = now
 
     def record_commands(self, t: float, sent: Mapping[int, tuple[float, float]],
                         flush: bool = True) -> None:
@@ -152,7 +164,7 @@ class RunRecorder:
         for robot, (v, w) in sorted(sent.items()):
             self._commands.writerow([t, robot, v, w])
         if flush:
-            self._commands_file.flush()
+            self._maybe_flush()
 
     def write_summary(self, extra: Mapping[str, Any]) -> Path:
         summary = {

@@ -49,7 +49,7 @@ LATE_AFTER_S = 20.0
 # More points than this per line are invisible at the figure's resolution and only cost time.
 MAX_LINE_POINTS = 4000
 HEADING_ARROWS = 6
-DPI = 150
+DPI = 110
 
 
 @dataclass(frozen=True)
@@ -409,7 +409,7 @@ def _save(fig: plt.Figure, path: Path) -> Path:
 
 
 def _fig5_trajectories(run: RunData, path: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(6.4, 6.0), layout="constrained")
+    fig, ax = plt.subplots(figsize=(6.4, 6.0), layout="tight")
     traces = [run.robots[i] for i in sorted(run.robots) if len(run.robots[i].t)]
     if traces:
         xs = np.concatenate([r.x for r in traces])
@@ -462,7 +462,7 @@ def _fig5_trajectories(run: RunData, path: Path) -> Path:
 
 
 def _fig6_formation_errors(run: RunData, path: Path) -> Path:
-    fig, (lin, log) = plt.subplots(2, 1, figsize=(7.0, 6.4), sharex=True, layout="constrained")
+    fig, (lin, log) = plt.subplots(2, 1, figsize=(7.0, 6.4), sharex=True, layout="tight")
     plotted_log = False
     for fid in run.follower_ids:
         p = run.pairs[fid]
@@ -509,7 +509,7 @@ def _fig6_formation_errors(run: RunData, path: Path) -> Path:
 
 
 def _fig7_velocities(run: RunData, path: Path) -> Path:
-    fig, (ax_v, ax_w) = plt.subplots(2, 1, figsize=(7.0, 6.4), sharex=True, layout="constrained")
+    fig, (ax_v, ax_w) = plt.subplots(2, 1, figsize=(7.0, 6.4), sharex=True, layout="tight")
     head = run.head_id
     order = [i for i in sorted(run.robots) if i != head] + ([head] if head in run.robots else [])
     for rid in order:
@@ -543,7 +543,7 @@ def _fig7_velocities(run: RunData, path: Path) -> Path:
 def _fig8_constraint_ellipses(run: RunData, path: Path) -> Path:
     followers = run.follower_ids
     n = max(len(followers), 1)
-    fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 4.8), squeeze=False, layout="constrained")
+    fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 4.8), squeeze=False, layout="tight")
     phi = np.linspace(0.0, 2.0 * np.pi, 361)
     if not followers:
         _no_data(axes[0, 0])

@@ -122,6 +122,7 @@ class WorldNode:
         # thread; `lock` guards them and everything that thread touches.
         self.pending: dict[int, CommandMsg | CanMsg] | None = None
         self.lock = threading.Lock()
+        self.tick_walls: list[float] = []  # perf_counter at the end of every tick
         self._followers = np.arange(1, len(config.robots))  # indices into the pose array
         self._leaders = self._followers - 1
         self._d = np.array([r.d for r in config.robots[1:]])
@@ -502,6 +503,7 @@ class WorldNode:
                                        self.config.dt)
         self._publish_driver_frames(self.tick, t + self.config.dt)
         self.ticks_done = self.tick + 1
+        self.tick_walls.append(time.perf_counter())
         if poses is not None:
             errors = formation_errors_truth(poses, self._leaders, self._followers, self._d)
             recorder.record_tick(t, poses, applied, errors,
@@ -556,6 +558,7 @@ class WorldNode:
             "ticks_planned": self.config.n_ticks,
             "resumed_at_tick": self.first_tick if self.resume else None,
             "wall_time_s": {"startup": round(startup, 4), "simulation": round(sim_wall, 4)},
+            "tick_wall_ms": _tick_percentiles(self.tick_walls),
             "links": links,
             "messages_dropped": sum(c["dropped"] for c in links.values()),
             "robots_reporting": sorted(self.robot_stats),
@@ -621,3 +624,13 @@ def _open_can_log(out_dir: Path, kind: str, append: bool) -> _CanLog:
         name = "can-resumed.blf" if append else "can.blf"
         return _CanLog(out_dir / name, False)
     return _CanLog(out_dir / "can.log", append)
+
+
+def _tick_percentiles(ends: list[float]) -> dict[str, float] | None:
+    """p50, p99 and mean of the wall time between consecutive tick ends, in ms."""
+    if len(ends) < 2:
+        return None
+    spans = np.diff(np.array(ends)) * 1e3
+    return {"p50": round(float(np.percentile(spans, 50)), 4),
+            "p99": round(float(np.percentile(spans, 99)), 4),
+            "mean": round(float(spans.mean()), 4)}

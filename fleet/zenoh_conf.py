@@ -63,6 +63,10 @@ def make_config(options: SessionOptions) -> zenoh.Config:
         conf.insert_json5("scouting/gossip/enabled", "false")
     if options.connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
+        # The fleet starts all its processes at once: the first try often comes before the
+        # world listens, and Zenoh's default retry waits a full second after it.
+        conf.insert_json5("connect/retry", json.dumps(
+            {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}))
     if options.listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
     elif options.mode == "peer":

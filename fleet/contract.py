@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgpack
 
@@ -115,8 +115,7 @@ class Keys:
 # receiver uses the newest item it has (largest `t`).
 
 
-@dataclass(frozen=True)
-class Reading:
+class Reading(NamedTuple):  # a tuple: made once per follower per tick, it must be cheap
     """Range l_ij (m), bearing psi_ij (rad, from the follower's heading) and relative
     heading beta_ij = theta_i - theta_j (rad) of a follower's leader, measured at t."""
 
@@ -127,8 +126,7 @@ class Reading:
     beta: float
 
 
-@dataclass(frozen=True)
-class Command:
+class Command(NamedTuple):
     """A (v, w) command computed at tick `tick` (time t): v in m/s, w in rad/s."""
 
     tick: int

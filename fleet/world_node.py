@@ -123,8 +123,8 @@ class WorldNode:
         self.pending: dict[int, CommandMsg | CanMsg] | None = None
         self.lock = threading.Lock()
         self.tick_walls: list[float] = []  # perf_counter at the end of every tick
-        self._followers = np.arange(1, len(config.robots))  # indices into the pose array
-        self._leaders = self._followers - 1
+        self._followers = slice(1, len(config.robots))  # robot k follows k-1: views
+        self._leaders = slice(0, len(config.robots) - 1)
         self._d = np.array([r.d for r in config.robots[1:]])
         plan = config.faults
         self.sensor_faults: dict[int, SensorFaults | None] = {

@@ -31,8 +31,9 @@ class SimWorld(WorldBackend):
         self.poses = np.array([r.pose for r in robots], dtype=float)
         self.a = np.array([r.a for r in robots])
         self.b = np.array([r.b for r in robots])
-        self.followers = np.arange(1, len(robots))
-        self.leaders = self.followers - 1
+        # A column: robot k follows k-1, so slices (views, no copies) pick the pairs.
+        self.followers = slice(1, len(robots))
+        self.leaders = slice(0, len(robots) - 1)
         self.noise_std = np.array([[r.noise.l, r.noise.psi, r.noise.beta] for r in robots[1:]])
         self.noisy = bool(self.noise_std.any())
         self.rng = rng_for(config.seed, "sensor-noise")
@@ -45,9 +46,9 @@ class SimWorld(WorldBackend):
         true = relative_measurements(self.poses, self.leaders, self.followers)
         l_ij, psi, beta = noisy_measurements(self.rng, true, self.noise_std) if self.noisy else true
         readings: dict[int, Reading | None] = {self.robot_ids[0]: None}
-        for n, j in enumerate(self.followers):
-            readings[self.robot_ids[j]] = Reading(tick, t, float(l_ij[n]), float(psi[n]),
-                                                  float(beta[n]))
+        for robot, l_n, psi_n, beta_n in zip(self.robot_ids[1:], l_ij.tolist(), psi.tolist(),
+                                             beta.tolist()):
+            readings[robot] = Reading(tick, t, l_n, psi_n, beta_n)
         return readings
 
     def restore(self, poses: np.ndarray) -> None:
@@ -62,12 +63,11 @@ class SimWorld(WorldBackend):
             v = np.array([b[0] for b in body])
             w = np.array([b[1] for b in body])
         else:
-            v = np.array([commands[r][0] for r in self.robot_ids])
-            w = np.array([commands[r][1] for r in self.robot_ids])
-            v, w, cut = saturate_to_ellipse(v, w, self.a, self.b)
+            vw = np.array([commands[r] for r in self.robot_ids], dtype=float)
+            v, w, cut = saturate_to_ellipse(vw[:, 0], vw[:, 1], self.a, self.b)
             self.saturation_counts += cut
         self.poses = unicycle_step(self.poses, v, w, dt)
-        return {r: (float(v[n]), float(w[n])) for n, r in enumerate(self.robot_ids)}
+        return dict(zip(self.robot_ids, zip(v.tolist(), w.tolist())))
 
     def deliver_frames(self, robot: int, frames: list[can.Message], now: float
                        ) -> list[str | None]:

@@ -32,7 +32,7 @@ def unicycle_step(poses: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float) ->
 
 
 def relative_measurements(
-    poses: np.ndarray, leaders: np.ndarray, followers: np.ndarray
+    poses: np.ndarray, leaders: np.ndarray | slice, followers: np.ndarray | slice
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """True (l_ij, psi_ij, beta_ij) of each leader seen from its follower.
 
@@ -49,7 +49,8 @@ def relative_measurements(
 
 
 def formation_errors_truth(
-    poses: np.ndarray, leaders: np.ndarray, followers: np.ndarray, d: np.ndarray
+    poses: np.ndarray, leaders: np.ndarray | slice, followers: np.ndarray | slice,
+    d: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth (x_ij, y_ij): the leader's position in the follower's frame O_j xy."""
     l_ij, psi, _ = relative_measurements(poses, leaders, followers)

@@ -175,7 +175,7 @@ def run_all(quick: bool, work: Path, log: Any) -> dict[str, Any]:
                         "world_record": [world_record_us(n, 200 if quick else 1000)
                                          for n in ([3] if quick else [3, 10, 20])],
                         "thread_handoff": thread_handoff_us(300 if quick else 2000)}
-    rt_sizes = [3] if quick else [10, 20]
+    rt_sizes = [3] if quick else [10, 20, 50]
     results["realtime"] = []
     for n in rt_sizes:
         log(f"realtime N={n}")

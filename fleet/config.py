@@ -324,7 +324,8 @@ def _read_can_nodes(rd: _Reader, spec: Mapping[str, Any], key: str, robot_id: in
     out = []
     for side, fallback in zip(("left", "right"), default):
         node = nodes.get(side, fallback)
-        if type(node) is not int or not 0 <= node <= 63:
+        # Defaults past 63 (robot 33 on) matter only with CAN on, where _read_can says so.
+        if side in nodes and (type(node) is not int or not 0 <= node <= 63):
             raise rd.fail(f"{key}.can.{side}", f"must be an ODrive node id 0..63, got {node!r}")
         out.append(node)
     if out[0] == out[1]:
@@ -353,6 +354,11 @@ def _read_can(rd: _Reader, value: Any, robots: tuple[RobotSpec, ...]) -> CanSpec
             if robot.wheels is None:
                 raise rd.fail(f"robots[{n}].wheels", "missing: CAN needs every robot's wheels "
                                                      "{V, L, r}")
+        for n, robot in enumerate(robots):
+            if max(robot.can_nodes) > 63:
+                raise rd.fail(f"robots[{n}].can", f"the default ODrive node ids "
+                                                  f"{robot.can_nodes} pass 63: give left and "
+                                                  "right ids in 0..63")
         nodes = [node for robot in robots for node in robot.can_nodes]
         if len(set(nodes)) != len(nodes):
             raise rd.fail("can", f"two axes share an ODrive node id: {nodes}")

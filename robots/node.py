@@ -28,16 +28,6 @@ from collections.abc import Callable
 
 import zenoh
 
-from fleet.can_codec import (
-    CMD_HEARTBEAT,
-    FrameError,
-    decode_frame,
-    encode_set_input_vel,
-    pack_frame,
-    rad_s_to_rev_s,
-    unpack_frame,
-    wheel_speeds,
-)
 from fleet.config import SafetySpec, ScenarioConfig
 from fleet.contract import (
     CanMsg,
@@ -157,6 +147,8 @@ class RobotNode:
         wheels = self.spec.wheels
         if wheels is None:
             raise ValueError(f"robot {self.id}: CAN needs its wheels {{V, L, r}}")
+        from fleet.can_codec import encode_set_input_vel, pack_frame, rad_s_to_rev_s, wheel_speeds
+
         omega_l, omega_r = wheel_speeds(v, w, wheels.r, wheels.L)
         left, right = self.spec.can_nodes
         return (pack_frame(encode_set_input_vel(left, rad_s_to_rev_s(omega_l), timestamp=t)),
@@ -289,6 +281,9 @@ class RobotNode:
 
     def _handle_can_rx(self, key: str, payload: bytes) -> None:
         """Heartbeats and encoder estimates from the robot's motor drivers."""
+        # Imported here: a robot without CAN never loads python-can and cantools (~12 MB).
+        from fleet.can_codec import CMD_HEARTBEAT, FrameError, decode_frame, unpack_frame
+
         link = can_rx_link(self.id)
         try:
             msg = decode_can(key, payload)

@@ -28,7 +28,8 @@ D = 1.0
 
 
 def column_config(n: int, *, dt: float = 0.01, duration: float = 5.0,
-                  clock: str = "lockstep", name: str | None = None) -> dict[str, Any]:
+                  clock: str = "lockstep", name: str | None = None,
+                  zenoh_mode: str = "auto") -> dict[str, Any]:
     """An N-robot column scenario as a YAML-ready mapping (see configs/paper.yaml)."""
     if n < 2:
         raise ValueError(f"a column needs at least 2 robots, got {n}")
@@ -42,7 +43,8 @@ def column_config(n: int, *, dt: float = 0.01, duration: float = 5.0,
                        "a": FOLLOWER_A0 + step * (j - 2), "b": B, "d": D,
                        "noise": {"l": 0.0, "psi": 0.0, "beta": 0.0}})
     return {"name": name or f"bench-column-{n}", "seed": 0, "clock": clock, "dt": dt,
-            "duration": duration, "controller": "paper", "robots": robots}
+            "duration": duration, "controller": "paper", "zenoh": {"mode": zenoh_mode},
+            "robots": robots}
 
 
 def write_column_config(path: Path, n: int, **kwargs: Any) -> Path:
@@ -107,7 +109,8 @@ def fleet_lockstep_tick(n: int, duration: float, work: Path, timeout: float = 30
     CSVs carry simulated time only), so only the mean is reported.
     """
     tag = f"n{n}-{time.monotonic_ns()}"
-    config = write_column_config(work / f"{tag}.yaml", n, duration=duration)
+    # Peers, as the floor is: the same topology on both sides of the ratio.
+    config = write_column_config(work / f"{tag}.yaml", n, duration=duration, zenoh_mode="peer")
     wall, summary = run_fleet_cli(config, work / tag, ["--no-figures"], timeout)
     ticks = summary["ticks_completed"]
     if summary["outcome"] != "completed" or ticks <= 0:

@@ -77,7 +77,7 @@ def _session_options(args: argparse.Namespace, config: ScenarioConfig,
     Zenoh config in the scenario (its credentials), before the shared one."""
     z = config.zenoh
     return SessionOptions(
-        mode=args.mode or z.mode,
+        mode=args.mode or ("peer" if z.mode == "auto" else z.mode),
         connect=tuple(args.connect) or z.connect,
         listen=tuple(args.listen) or z.listen,
         config_file=args.zenoh_config or own_config or z.config_file,

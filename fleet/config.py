@@ -23,7 +23,11 @@ from robots.control import CONTROLLERS, Feasibility, theorem1_feasibility, wheel
 from robots.trajectory import TRAJECTORY_KINDS, create_trajectory
 
 CLOCKS = ("lockstep", "realtime")
-ZENOH_MODES = ("peer", "client")
+ZENOH_MODES = ("auto", "peer", "client")
+# With `zenoh.mode: auto`, `fleet run` puts a fleet larger than this behind a router: a peer
+# mesh grows as N^2 links (measured: 50 robots at 50 Hz, 4-10 % late as peers, 1 % as
+# clients of a router, on 2 vCPUs).
+AUTO_ROUTER_ABOVE = 10
 
 
 class ConfigError(ValueError):
@@ -144,7 +148,7 @@ class SafetySpec:
 
 @dataclass(frozen=True)
 class ZenohSpec:
-    mode: str = "peer"
+    mode: str = "auto"  # auto: peer up to AUTO_ROUTER_ABOVE robots, a router above
     world_endpoint: str | None = None  # where the world listens; peers connect there
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
@@ -470,7 +474,7 @@ def _read_zenoh(rd: _Reader, value: Any) -> ZenohSpec:
     if config_file is not None and not isinstance(config_file, str):
         raise rd.fail("zenoh.config_file", f"must be a path, got {config_file!r}")
     return ZenohSpec(
-        mode=rd.choice(spec.get("mode", "peer"), "zenoh.mode", ZENOH_MODES),
+        mode=rd.choice(spec.get("mode", "auto"), "zenoh.mode", ZENOH_MODES),
         world_endpoint=endpoint,
         connect=rd.endpoints(spec.get("connect"), "zenoh.connect"),
         listen=rd.endpoints(spec.get("listen"), "zenoh.listen"),

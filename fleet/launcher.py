@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from fleet.config import ScenarioConfig
+from fleet.config import AUTO_ROUTER_ABOVE, ScenarioConfig
 from fleet.zenoh_conf import free_loopback_port
 
 STOP_GRACE_S = 3.0  # SIGTERM, then this long, then SIGKILL
@@ -138,7 +138,8 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     endpoint = config.zenoh.world_endpoint or f"tcp/127.0.0.1:{free_loopback_port()}"
     common = _common_args(config_path, overrides, allow_infeasible, run_id)
     fleet = Fleet(out_dir)
-    through_router = router or config.zenoh.mode == "client"
+    through_router = router or config.zenoh.mode == "client" or (
+        config.zenoh.mode == "auto" and len(config.robots) > AUTO_ROUTER_ABOVE)
     if through_router and not config.zenoh.connect:
         # Our own router on the run's endpoint; the world and the robots are its clients.
         _start_router(fleet, endpoint, config.zenoh.router_config)

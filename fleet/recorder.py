@@ -151,11 +151,13 @@ class RunRecorder:
     def _maybe_flush(self) -> None:
         """Flush at most every FLUSH_PERIOD_S of wall time: a crash loses no more than that,
         and a tick costs no syscalls."""
-        now = time.monotonic()
-        if now - self._last_flush >= FLUSH_PERIOD_S:
-            for f in self._files:
-                f.flush()
-            self._last_flush = now
+        if time.monotonic() - self._last_flush >= FLUSH_PERIOD_S:
+            self.flush()
+
+    def flush(self) -> None:
+        for f in self._files:
+            f.flush()
+        self._last_flush = time.monotonic()
 
     def record_commands(self, t: float, sent: Mapping[int, tuple[float, float]],
                         flush: bool = True) -> None:

@@ -343,6 +343,7 @@ class WorldNode:
             enter(session.declare_queryable(self.keys.status(), self._on_status_query))
             enter(session.liveliness().declare_token(self.keys.alive_world()))
             recorder = enter(RunRecorder(self.out_dir, self.config, append=self.resume))
+            self.recorder = recorder
             if self.resume:
                 self._resume_from(recorder)
             else:
@@ -406,6 +407,9 @@ class WorldNode:
                     and not self.resume:
                 self.event(t, "world_killed", "world", downtime_s=fault.down_until - t)
                 log.warning("scheduled world kill at t=%.3f s", t)
+                self.recorder.flush()  # the fault is the kill, not the loss of 50 ms of rows
+                if self.can_rx:
+                    self.can_log.flush()
                 logging.shutdown()
                 os.kill(os.getpid(), signal.SIGKILL)
         for fault in self.robot_faults:

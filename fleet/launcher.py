@@ -228,7 +228,7 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     return RunResult(code, out_dir, summary, failures)
 
 
-ROUTER_READY_TIMEOUT_S = 20.0
+READY_TIMEOUT_S = 20.0
 
 
 def _zenoh_config_arg(path: str | None) -> list[str]:
@@ -236,38 +236,35 @@ def _zenoh_config_arg(path: str | None) -> list[str]:
     return ["--zenoh-config", path] if path else []
 
 
-def _start_router(fleet: Fleet, endpoint: str, zenoh_config: str | None = None) -> Child:
-    """Start `fleet router` and wait for its ready line, so no client connects too early."""
-    router = fleet.start("router", ["router", "--listen", endpoint,
-                                    *_zenoh_config_arg(zenoh_config), "--ready"],
-                         stdout=subprocess.PIPE)
+def _start_and_wait_ready(fleet: Fleet, name: str, args: list[str]) -> Child:
+    """Start a child that prints one JSON ready line, and wait for that line: the router
+    before any client connects, the recorder before any robot sends."""
+    child = fleet.start(name, args, stdout=subprocess.PIPE)
     lines: queue.SimpleQueue = queue.SimpleQueue()
-    threading.Thread(target=_pump_lines, args=(router.process.stdout, lines),
+    threading.Thread(target=_pump_lines, args=(child.process.stdout, lines),
                      daemon=True).start()
     try:
-        line = lines.get(timeout=ROUTER_READY_TIMEOUT_S)
+        line = lines.get(timeout=READY_TIMEOUT_S)
     except queue.Empty:
         line = None
-    if not line or not json.loads(line).get("ready"):
-        raise RuntimeError(f"the router did not start (log: {router.log_path})")
-    return router
+    try:
+        ready = bool(line) and bool(json.loads(line).get("ready"))
+    except ValueError:
+        ready = False
+    if not ready:
+        raise RuntimeError(f"the {name} did not start (log: {child.log_path})")
+    return child
+
+
+def _start_router(fleet: Fleet, endpoint: str, zenoh_config: str | None = None) -> Child:
+    return _start_and_wait_ready(fleet, "router", ["router", "--listen", endpoint,
+                                                   *_zenoh_config_arg(zenoh_config), "--ready"])
 
 
 def _start_recorder(fleet: Fleet, run_id: str, path: Path, network: list[str]) -> Child:
-    """Start `fleet record` and wait until it hears the world."""
-    recorder = fleet.start("recorder", ["record", "--run-id", run_id, "--out", str(path),
-                                        "--wait-for", "alive/world", "--ready-line", *network],
-                           stdout=subprocess.PIPE)
-    lines: queue.SimpleQueue = queue.SimpleQueue()
-    threading.Thread(target=_pump_lines, args=(recorder.process.stdout, lines),
-                     daemon=True).start()
-    try:
-        line = lines.get(timeout=ROUTER_READY_TIMEOUT_S)
-    except queue.Empty:
-        line = None
-    if not line:
-        raise RuntimeError(f"the recorder did not start (log: {recorder.log_path})")
-    return recorder
+    return _start_and_wait_ready(fleet, "recorder", [
+        "record", "--run-id", run_id, "--out", str(path), "--wait-for", "alive/world",
+        "--ready-line", *network])
 
 
 def _follow_world(world: Child, bar: Any, start_robot: Any) -> int | None:

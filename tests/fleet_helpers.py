@@ -71,3 +71,26 @@ def kill_all(pids: list[int]) -> None:
             os.kill(pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
+
+
+def start_run(config: Path, out: Path, *args: str) -> subprocess.Popen:
+    """`fleet run` in the background, for tests that act on it while it runs."""
+    return subprocess.Popen(fleet_cmd("run", str(config), "--out", str(out), "--quiet",
+                                      "--no-figures", *args),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_for_ticks(out: Path, min_bytes: int, timeout: float = 60.0) -> None:
+    """Until the run's states.csv holds `min_bytes`: it is ticking and recording."""
+    states = out / "states.csv"
+    wait_until(lambda: states.exists() and states.stat().st_size > min_bytes, timeout,
+               "the run to record some ticks")
+
+
+def robot_pid(pids: list[int], robot: int) -> int:
+    """The pid of robot `robot` among a fleet's processes (from its command line)."""
+    matching = [p for p in pids
+                if f"--id\x00{robot}\x00" in Path(f"/proc/{p}/cmdline").read_text()]
+    if len(matching) != 1:
+        raise AssertionError(f"expected one process of robot {robot}, got {matching}")
+    return matching[0]

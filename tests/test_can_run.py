@@ -19,7 +19,10 @@ from fleet_helpers import (
     is_running,
     kill_all,
     read_rows,
+    robot_pid,
     run_fleet,
+    start_run,
+    wait_for_ticks,
     wait_until,
 )
 
@@ -94,17 +97,12 @@ def test_heartbeats_come_back_every_100_ms(can_run: Path) -> None:
 
 def test_a_killed_robots_wheels_stop_within_the_watchdog_timeout(tmp_path: Path) -> None:
     out = tmp_path / "killed"
-    parent = subprocess.Popen(fleet_cmd("run", str(PAPER_CAN), "--out", str(out), "--quiet",
-                                        "--no-figures", "--duration", "40"),
-                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    parent = start_run(PAPER_CAN, out, "--duration", "40")
     pids: list[int] = []
     try:
-        states = out / "states.csv"
-        wait_until(lambda: states.exists() and states.stat().st_size > 30_000, 60,
-                   "the run to record some ticks")
+        wait_for_ticks(out, 30_000)
         pids = children_of(parent.pid)
-        robot2 = [p for p in pids if "--id\x002" in Path(f"/proc/{p}/cmdline").read_text()]
-        os.kill(robot2[0], signal.SIGKILL)
+        os.kill(robot_pid(pids, 2), signal.SIGKILL)
         parent.wait(timeout=120)
     finally:
         kill_all([parent.pid, *pids])

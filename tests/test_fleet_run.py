@@ -14,14 +14,15 @@ import pytest
 import yaml
 from fleet_helpers import (
     PAPER,
-    ROOT,
     children_of,
     errors_by_tick,
-    fleet_cmd,
     is_running,
     kill_all,
     read_rows,
+    robot_pid,
     run_fleet,
+    start_run,
+    wait_for_ticks,
     wait_until,
 )
 
@@ -128,14 +129,10 @@ def test_same_seed_with_noise_gives_identical_errors(tmp_path: Path) -> None:
 
 def test_ctrl_c_stops_every_process_and_keeps_the_csvs(tmp_path: Path) -> None:
     out = tmp_path / "interrupted"
-    parent = subprocess.Popen(fleet_cmd("run", str(PAPER), "--out", str(out), "--quiet",
-                                        "--duration", "600", "--no-figures"),
-                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    parent = start_run(PAPER, out, "--duration", "600")
     pids: list[int] = []
     try:
-        states = out / "states.csv"
-        wait_until(lambda: states.exists() and states.stat().st_size > 20_000, 60,
-                   "the run to record some ticks")
+        wait_for_ticks(out, 20_000)
         pids = children_of(parent.pid)
         assert len(pids) == 4  # the world and three robots
         parent.send_signal(signal.SIGINT)
@@ -156,19 +153,12 @@ def test_ctrl_c_stops_every_process_and_keeps_the_csvs(tmp_path: Path) -> None:
 
 def test_a_killed_robot_fails_the_run_which_goes_on_without_it(tmp_path: Path) -> None:
     out = tmp_path / "crash"
-    parent = subprocess.Popen(fleet_cmd("run", str(PAPER), "--out", str(out), "--quiet",
-                                        "--duration", "40", "--no-figures"),
-                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True)
+    parent = start_run(PAPER, out, "--duration", "40")
     pids: list[int] = []
     try:
-        states = out / "states.csv"
-        wait_until(lambda: states.exists() and states.stat().st_size > 20_000, 60,
-                   "the run to record some ticks")
+        wait_for_ticks(out, 20_000)
         pids = children_of(parent.pid)
-        robot2 = [p for p in pids if "--id\x002" in Path(f"/proc/{p}/cmdline").read_text()]
-        assert len(robot2) == 1
-        os.kill(robot2[0], signal.SIGKILL)
+        os.kill(robot_pid(pids, 2), signal.SIGKILL)
         stdout, stderr = parent.communicate(timeout=120)
     finally:
         kill_all([parent.pid, *pids])

@@ -4,11 +4,18 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import time
 from pathlib import Path
 
-from fleet_helpers import PAPER, ROOT, children_of, fleet_cmd, kill_all, run_fleet, wait_until
+from fleet_helpers import (
+    PAPER,
+    children_of,
+    kill_all,
+    robot_pid,
+    run_fleet,
+    start_run,
+    wait_for_ticks,
+)
 
 from fleet.status import query_status, run_info
 from fleet.zenoh_conf import SessionOptions
@@ -17,14 +24,10 @@ from fleet.zenoh_conf import SessionOptions
 def test_status_lists_the_live_processes_and_a_sigkilled_robot_is_gone_within_a_second(
         tmp_path: Path) -> None:
     out = tmp_path / "live"
-    parent = subprocess.Popen(fleet_cmd("run", str(PAPER), "--out", str(out), "--quiet",
-                                        "--no-figures", "--duration", "600"),
-                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    parent = start_run(PAPER, out, "--duration", "600")
     pids: list[int] = []
     try:
-        states = out / "states.csv"
-        wait_until(lambda: states.exists() and states.stat().st_size > 5_000, 60,
-                   "the run to start ticking")
+        wait_for_ticks(out, 5_000)
         info = run_info(out)
         options = SessionOptions("client", (info["endpoint"],))
         status = query_status(info["run_id"], options)
@@ -39,8 +42,7 @@ def test_status_lists_the_live_processes_and_a_sigkilled_robot_is_gone_within_a_
             result.stdout
 
         pids = children_of(parent.pid)
-        robot2 = next(p for p in pids if "--id\x002" in Path(f"/proc/{p}/cmdline").read_text())
-        os.kill(robot2, signal.SIGKILL)
+        os.kill(robot_pid(pids, 2), signal.SIGKILL)
         killed = time.monotonic()
         while True:
             status = query_status(info["run_id"], options, timeout=0.5)

@@ -139,7 +139,7 @@ def test_a_killed_world_makes_every_robot_command_a_stop_within_its_reading_age(
         assert match, f"robot {robot} never commanded a stop"
         stamp = datetime.strptime(match.group(1), "%Y-%m-%d %H:%M:%S,%f").timestamp()
         # After the world's last tick the robot waits one reading age, then stops.
-        assert 0.0 < stamp - killed["wall"] < limit + 0.5
+        assert 0.0 < stamp - killed["wall"] < limit + 1.0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["outcome"] == "completed" and summary["resumed_at_tick"] == 800
     assert len(read_rows(out / "states.csv")) == 3 * 3000

@@ -43,7 +43,6 @@ import queue
 import re
 import signal
 import struct
-import sys
 import time
 from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass
@@ -727,19 +726,6 @@ def run_from_args(args: argparse.Namespace) -> int:
 
     return main(args.run_id, session_options_from_args(args), args.out, ready=ready,
                 duration=args.duration, wait_for=args.wait_for)
-
-
-def _standalone(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fleet.mcap_record",
-                                     description="record a run's Zenoh traffic to MCAP")
-    add_arguments(parser)
-    logging.basicConfig(level=logging.INFO,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    return run_from_args(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(_standalone())
 
 
 __all__ = ["ALL_SOURCES", "ZENOH_SOURCES", "Record", "RecordedMessage", "add_arguments",

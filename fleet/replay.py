@@ -21,7 +21,6 @@ import logging
 import math
 import queue
 import signal
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -201,16 +200,3 @@ def add_arguments(parser: argparse.ArgumentParser, *, zenoh_options: bool = True
 def run_from_args(args: argparse.Namespace) -> int:
     return main(args.mcap, session_options_from_args(args), run_id=args.run_id,
                 speed=args.speed, match_timeout=args.match_timeout)
-
-
-def _standalone(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fleet.replay",
-                                     description="replay an MCAP recording over Zenoh")
-    add_arguments(parser)
-    logging.basicConfig(level=logging.INFO,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    return run_from_args(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(_standalone())

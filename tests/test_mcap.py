@@ -27,7 +27,7 @@ ROBOTS = (1, 2, 3)
 
 def recorder_cmd(run_id: str, out: Path, endpoint: str, ready: Path) -> list[str]:
     # --wait-for alive/world: ready only once linked to the world, so robots start after it.
-    return [sys.executable, "-m", "fleet.mcap_record", "--run-id", run_id, "--out", str(out),
+    return [sys.executable, "-m", "fleet", "record", "--run-id", run_id, "--out", str(out),
             "--connect", endpoint, "--wait-for", "alive/world", "--ready-file", str(ready),
             "--duration", "60"]
 
@@ -192,7 +192,7 @@ def test_replay_gives_every_message_back(recorded: tuple[Path, Path], speed: str
                 for m in read_mcap(recording)]
     span = (expected[-1][2] - expected[0][2]) / 1e9
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-    replayer = subprocess.Popen([sys.executable, "-m", "fleet.replay", str(recording),
+    replayer = subprocess.Popen([sys.executable, "-m", "fleet", "replay", str(recording),
                                  "--run-id", new_id, "--speed", speed, "--listen", endpoint],
                                 cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE)

@@ -406,12 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("check", help="pre-flight check: Theorem 1 per pair, the head's "
                                      "trajectory, a predicted run; non-zero on a violation")
-    p.add_argument("config", help="scenario YAML")
-    p.add_argument("--seed", type=int, help="override the scenario's seed")
-    p.add_argument("--duration", type=float, help="override the duration, s")
-    p.add_argument("--clock", choices=("lockstep", "realtime"), help="override the clock")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override any config key")
+    _scenario_args(p)  # --allow-infeasible is accepted: the check reports, never refuses
     p.set_defaults(func=cmd_check)
 
     from fleet import mcap_record, replay

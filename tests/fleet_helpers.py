@@ -94,3 +94,16 @@ def robot_pid(pids: list[int], robot: int) -> int:
     if len(matching) != 1:
         raise AssertionError(f"expected one process of robot {robot}, got {matching}")
     return matching[0]
+
+
+def stop_processes(procs: list[subprocess.Popen], grace: float = 10.0) -> None:
+    """SIGTERM every process still running, then SIGKILL what outlives `grace` seconds."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+    for proc in procs:
+        try:
+            proc.wait(timeout=grace)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)

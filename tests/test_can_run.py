@@ -22,6 +22,7 @@ from fleet_helpers import (
     robot_pid,
     run_fleet,
     start_run,
+    stop_processes,
     wait_for_ticks,
     wait_until,
 )
@@ -156,14 +157,7 @@ def test_the_bridge_carries_frames_both_ways(tmp_path: Path) -> None:
         for proc in procs[1:]:
             proc.wait(timeout=60)
     finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        for proc in procs:
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_processes(procs)
         for f in logs.values():
             f.close()
     assert procs[1].returncode == 0

@@ -11,14 +11,18 @@ import re
 import select
 import shlex
 import shutil
-import signal
 import subprocess
 from pathlib import Path, PurePosixPath
 from typing import Any
 
 import pytest
 import yaml
-from fleet_helpers import PAPER, ROOT, fleet_cmd
+from fleet_helpers import (
+    PAPER,
+    ROOT,
+    fleet_cmd,
+    stop_processes,
+)
 
 from fleet.cli import build_parser
 from fleet.config import load_config
@@ -193,15 +197,7 @@ def test_the_compose_commands_make_a_run_through_a_router(tmp_path: Path) -> Non
         for name, proc in by_name.items():
             assert proc.wait(timeout=20) == 0, name
     finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        for proc in procs:
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5)
+        stop_processes(procs, grace=5.0)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["outcome"] == "completed" and summary["ticks_completed"] == 200
 

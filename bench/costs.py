@@ -42,7 +42,7 @@ def robot_hop_us(number: int = 5000) -> dict[str, Any]:
 
     out: dict[str, Any] = {"floor_us": _per_call_us(floor, number)}
     try:
-        from fleet import contract as c
+        from fleet.wire import contract as c
         from robots.control import create_controller, formation_errors
 
         k, t = 1234, 12.34
@@ -69,8 +69,8 @@ def world_record_us(n: int, number: int = 1000) -> dict[str, Any]:
     """Per-tick ground-truth errors + `RunRecorder.record_tick` at N robots, microseconds."""
     try:
         from bench.fleet_runs import column_config
-        from fleet.config import parse_config
-        from fleet.recorder import RunRecorder
+        from fleet.runfolder.writer import RunRecorder
+        from fleet.scenario.config import parse_config
         from sim_world.kinematics import formation_errors_truth
 
         config = parse_config(column_config(n), f"<bench column {n}>")

@@ -11,7 +11,7 @@ callback and the work: the callback that completes a tick does the next step its
 
 ``--queued`` adds the one structural step the fleet's processes take per message: the Zenoh
 callback only puts the payload in a `queue.SimpleQueue` and the main thread does the work
-(as `fleet.world_node` and `robots.node` do), so its cost can be told apart from the rest.
+(as `fleet.world.shell` and `robots.node` do), so its cost can be told apart from the rest.
 
 ``python -m bench.floor world|robot ...`` are the processes; `run_floor` starts them.
 """
@@ -66,11 +66,11 @@ def command_payload(tick: int, t: float, size: int, sent: bool) -> bytes:
 
 def fleet_message_sizes() -> dict[str, Any]:
     """Encoded sizes of the fleet's own sensor and command messages at a typical tick,
-    read from `fleet.contract` (best effort: the schema evolves; None where it failed)."""
+    read from `fleet.wire.contract` (best effort: the schema evolves; None where it failed)."""
     out: dict[str, Any] = {"sensor_follower": None, "sensor_head": None, "command": None,
                            "lead": None}
     try:
-        from fleet import contract as c
+        from fleet.wire import contract as c
 
         k, t = 1234, 12.34
         reading = c.Reading(k, t, 1.0, 0.01, 0.02)

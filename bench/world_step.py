@@ -153,7 +153,7 @@ def bench_backend_tick(m: int, batches: int = 5, min_batch_s: float = 0.02) -> d
     the backend's API evolves, so a failure is reported, not raised."""
     try:
         from bench.fleet_runs import column_config
-        from fleet.config import parse_config
+        from fleet.scenario.config import parse_config
         from sim_world.backend import SimWorld
 
         world = SimWorld(_column_of(m, parse_config(column_config(3), "<bench column>")))

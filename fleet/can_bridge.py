@@ -18,7 +18,10 @@ from typing import Any
 import can
 import zenoh
 
-from fleet.can_codec import (
+from fleet.node.links import LinkCounters
+from fleet.node.session import SessionOptions, make_config
+from fleet.scenario.config import ScenarioConfig
+from fleet.wire.can_codec import (
     CMD_GET_ENCODER_ESTIMATES,
     CMD_HEARTBEAT,
     FrameError,
@@ -26,10 +29,7 @@ from fleet.can_codec import (
     split_id,
     unpack_frame,
 )
-from fleet.config import ScenarioConfig
-from fleet.contract import CanMsg, Keys, MessageError, decode_can, encode_can
-from fleet.links import LinkCounters
-from fleet.zenoh_conf import SessionOptions, make_config
+from fleet.wire.contract import CanMsg, Keys, MessageError, decode_can, encode_can
 
 log = logging.getLogger("fleet.can_bridge")
 

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from fleet.config import ScenarioConfig, load_config
+from fleet.scenario.config import ScenarioConfig, load_config
 from robots.control import (
     EQUALITY_RTOL,
     Feasibility,

@@ -12,8 +12,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from fleet.config import ConfigError, ScenarioConfig, load_config
-from fleet.zenoh_conf import SessionOptions, robot_options, world_options
+from fleet.node.session import SessionOptions, robot_options, world_options
+from fleet.scenario.config import ConfigError, ScenarioConfig, load_config
 
 EXIT_CONFIG = 2
 
@@ -139,7 +139,7 @@ def _print_result(out_dir: Path, summary: dict[str, Any] | None, figures: list[P
 
 
 def cmd_world(args: argparse.Namespace) -> int:
-    from fleet import world_node
+    from fleet.world import shell as world_node
 
     _die_with_parent()
     config, _ = _load(args)
@@ -158,8 +158,8 @@ def cmd_world(args: argparse.Namespace) -> int:
 def cmd_gateway(args: argparse.Namespace) -> int:
     import can
 
-    from fleet import world_node
-    from fleet.gateway import GatewayWorld, ScriptedReadings
+    from fleet.world import shell as world_node
+    from fleet.world.gateway import GatewayWorld, ScriptedReadings
 
     _die_with_parent()
     config, _ = _load(args)
@@ -199,7 +199,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     run_dir = Path(args.run)
     if run_dir.suffix == ".mcap":
-        from fleet.mcap_record import report_from_mcap
+        from fleet.mcap.record import report_from_mcap
 
         run_dir, figures = report_from_mcap(run_dir)
         print(f"rebuilt from the recording alone: {run_dir}")
@@ -276,14 +276,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    from fleet import mcap_record
+    from fleet.mcap import record as mcap_record
 
     _die_with_parent()
     return mcap_record.run_from_args(args)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from fleet import replay
+    from fleet.mcap import replay
 
     _die_with_parent()
     return replay.run_from_args(args)
@@ -409,7 +409,8 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(p)  # --allow-infeasible is accepted: the check reports, never refuses
     p.set_defaults(func=cmd_check)
 
-    from fleet import mcap_record, replay
+    from fleet.mcap import record as mcap_record
+    from fleet.mcap import replay
 
     p = sub.add_parser("record", help="record every message of a run to MCAP (Foxglove)")
     mcap_record.add_arguments(p)

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from fleet.config import ScenarioConfig, load_config
+from fleet.scenario.config import ScenarioConfig, load_config
 from robots.control import CONTROLLERS
 
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from fleet.config import AUTO_ROUTER_ABOVE, ScenarioConfig
-from fleet.zenoh_conf import free_loopback_port
+from fleet.node.session import free_loopback_port
+from fleet.scenario.config import AUTO_ROUTER_ABOVE, ScenarioConfig
 
 STOP_GRACE_S = 3.0  # SIGTERM, then this long, then SIGKILL
 ROBOT_EXIT_GRACE_S = 5.0  # after the world ends, robots leave on their own within this
@@ -213,7 +213,7 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     summary_path = out_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
     if recorder is not None:
-        from fleet.mcap_record import record_run_folder
+        from fleet.mcap.record import record_run_folder
 
         record_run_folder(out_dir, out_dir / "run.mcap")
     failures = fleet.failures(scheduled)

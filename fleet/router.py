@@ -17,7 +17,7 @@ from typing import TextIO
 
 import zenoh
 
-from fleet.zenoh_conf import SessionOptions, make_config
+from fleet.node.session import SessionOptions, make_config
 
 log = logging.getLogger("fleet.router")
 

@@ -9,8 +9,8 @@ from typing import Any
 
 import zenoh
 
-from fleet.contract import Keys
-from fleet.zenoh_conf import SessionOptions, make_config
+from fleet.node.session import SessionOptions, make_config
+from fleet.wire.contract import Keys
 
 
 def query_status(run_id: str, options: SessionOptions, timeout: float = 1.0

@@ -72,7 +72,7 @@ from typing import IO, Any
 
 import yaml
 
-from fleet.config import ConfigError, load_config, parse_number
+from fleet.scenario.config import ConfigError, load_config, parse_number
 
 EXIT_OK, EXIT_FAILED_RUNS, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 1, 2, 130
 RESULTS_FILE = "results.csv"
@@ -88,7 +88,7 @@ POLL_S = 0.5
 MAX_ERROR_CHARS = 400
 # More lines than this in one plot are unreadable; the other keys are then pooled.
 MAX_LINES_PER_PLOT = 8
-# One step of a dotted key, as fleet.config.set_dotted reads it.
+# One step of a dotted key, as fleet.scenario.config.set_dotted reads it.
 _KEY_PART = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(?:\[\d+\])*")
 
 # Runs `fleet run` in a process that gets SIGTERM if the sweep dies (even by SIGKILL), so an

@@ -1,6 +1,6 @@
 """One robot's process: reads its sensor, computes its command, publishes it.
 
-The robot depends only on the topic contract (`fleet.contract`): its leader's reading from
+The robot depends only on the topic contract (`fleet.wire.contract`): its leader's reading from
 ``world/sensor/<id>``, its leader's velocity v_i from ``robot/<i>/lead``; it publishes its
 command on ``robot/<id>/cmd`` (to the world) and ``robot/<id>/lead`` (to its follower).
 
@@ -28,8 +28,11 @@ from collections.abc import Callable
 
 import zenoh
 
-from fleet.config import SafetySpec, ScenarioConfig
-from fleet.contract import (
+from fleet.node.inbox import Inbox
+from fleet.node.links import LinkCounters, OutLink
+from fleet.node.session import SessionOptions, make_config
+from fleet.scenario.config import SafetySpec, ScenarioConfig
+from fleet.wire.contract import (
     CanMsg,
     Command,
     CommandMsg,
@@ -51,9 +54,6 @@ from fleet.contract import (
     newest,
     sensor_link,
 )
-from fleet.inbox import Inbox
-from fleet.links import LinkCounters, OutLink
-from fleet.zenoh_conf import SessionOptions, make_config
 from robots.control import create_controller, formation_errors
 from robots.trajectory import create_trajectory
 
@@ -147,7 +147,12 @@ class RobotNode:
         wheels = self.spec.wheels
         if wheels is None:
             raise ValueError(f"robot {self.id}: CAN needs its wheels {{V, L, r}}")
-        from fleet.can_codec import encode_set_input_vel, pack_frame, rad_s_to_rev_s, wheel_speeds
+        from fleet.wire.can_codec import (
+            encode_set_input_vel,
+            pack_frame,
+            rad_s_to_rev_s,
+            wheel_speeds,
+        )
 
         omega_l, omega_r = wheel_speeds(v, w, wheels.r, wheels.L)
         left, right = self.spec.can_nodes
@@ -282,7 +287,7 @@ class RobotNode:
     def _handle_can_rx(self, key: str, payload: bytes) -> None:
         """Heartbeats and encoder estimates from the robot's motor drivers."""
         # Imported here: a robot without CAN never loads python-can and cantools (~12 MB).
-        from fleet.can_codec import CMD_HEARTBEAT, FrameError, decode_frame, unpack_frame
+        from fleet.wire.can_codec import CMD_HEARTBEAT, FrameError, decode_frame, unpack_frame
 
         link = can_rx_link(self.id)
         try:

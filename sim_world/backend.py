@@ -8,11 +8,11 @@ from typing import Any
 import can
 import numpy as np
 
-from fleet.can_codec import rad_s_to_rev_s
-from fleet.config import RobotSpec, ScenarioConfig
-from fleet.contract import Reading
 from fleet.faults import rng_for
-from fleet.world_api import WorldBackend
+from fleet.scenario.config import RobotSpec, ScenarioConfig
+from fleet.wire.can_codec import rad_s_to_rev_s
+from fleet.wire.contract import Reading
+from fleet.world.backend import WorldBackend
 from sim_world.kinematics import (
     noisy_measurements,
     relative_measurements,

@@ -11,7 +11,7 @@ that step (rev/s), constant over the step: the step average of the first-order l
 quantised. Position (rev) is integrated with exactly that value, so the encoder agrees with
 whatever motion the caller integrates from the returned speed.
 
-Error bits and axis states are those of :mod:`fleet.can_codec` (ODrive firmware 0.6 values).
+Error bits and axis states are those of :mod:`fleet.wire.can_codec` (ODrive firmware 0.6 values).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from numbers import Real
 
 import can
 
-from fleet.can_codec import (
+from fleet.wire.can_codec import (
     AXIS_STATE_CLOSED_LOOP_CONTROL,
     AXIS_STATE_IDLE,
     CMD_ESTOP,
@@ -174,7 +174,7 @@ class MotorDriver:
     def handle(self, msg: can.Message, now: float) -> str | None:
         """Act on one received frame at time ``now``; None if accepted, else the reason.
 
-        The reason is a FrameError reason from :func:`fleet.can_codec.decode_frame` or one of
+        The reason is a FrameError reason from :func:`fleet.wire.can_codec.decode_frame` or one of
         ``other_node`` (not counted in ``rejected``), ``velocity_out_of_range``, ``estopped``,
         ``watchdog_latched``, ``not_a_command`` (a decodable frame an axis does not consume,
         e.g. a Heartbeat). A refused frame leaves the set-point and the watchdog untouched.

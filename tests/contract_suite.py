@@ -19,7 +19,8 @@ import pytest
 import yaml
 import zenoh
 
-from fleet.contract import (
+from fleet.node.session import SessionOptions, free_loopback_port, make_config
+from fleet.wire.contract import (
     Command,
     CommandMsg,
     Keys,
@@ -28,7 +29,6 @@ from fleet.contract import (
     encode_command,
     encode_stats,
 )
-from fleet.zenoh_conf import SessionOptions, free_loopback_port, make_config
 
 ROOT = Path(__file__).resolve().parent.parent
 N_ROBOTS = 3

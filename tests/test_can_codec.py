@@ -1,4 +1,4 @@
-"""Tests for fleet.can_codec: DBC, cantools encode/decode, Zenoh envelope, logs, kinematics."""
+"""Tests for fleet.wire.can_codec: DBC, cantools encode/decode, Zenoh envelope, logs, kinematics."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fleet import can_codec as cc
+from fleet.wire import can_codec as cc
 
 NODE = st.integers(min_value=0, max_value=cc.MAX_NODE_ID)
 F64_IN_F32_RANGE = st.floats(

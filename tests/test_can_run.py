@@ -27,7 +27,8 @@ from fleet_helpers import (
     wait_until,
 )
 
-from fleet.can_codec import (
+from fleet.node.session import free_loopback_port
+from fleet.wire.can_codec import (
     CMD_HEARTBEAT,
     CMD_SET_INPUT_VEL,
     body_velocity,
@@ -37,7 +38,6 @@ from fleet.can_codec import (
     rev_s_to_rad_s,
     split_id,
 )
-from fleet.zenoh_conf import free_loopback_port
 
 PAPER_CAN = ROOT / "configs" / "paper_can.yaml"
 R, L = 0.1, 0.5  # wheel radius and track of configs/paper_can.yaml

@@ -18,7 +18,8 @@ from fleet_helpers import ROOT, fleet_cmd, wait_until
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fleet.can_codec import (
+from fleet.node.session import SessionOptions, free_loopback_port, make_config
+from fleet.wire.can_codec import (
     arbitration_id,
     body_velocity,
     decode_frame,
@@ -29,8 +30,7 @@ from fleet.can_codec import (
     unpack_frame,
     wheel_speeds,
 )
-from fleet.contract import CanMsg, Keys, decode_can, encode_can
-from fleet.zenoh_conf import SessionOptions, free_loopback_port, make_config
+from fleet.wire.contract import CanMsg, Keys, decode_can, encode_can
 
 PAPER_CAN = ROOT / "configs" / "paper_can.yaml"
 FLOAT32_EPS = float(np.finfo(np.float32).eps)

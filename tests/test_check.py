@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from fleet.check import check_scenario, format_report, run_check
-from fleet.config import ConfigError, load_config
+from fleet.scenario.config import ConfigError, load_config
 
 PAPER = Path(__file__).resolve().parent.parent / "configs" / "paper.yaml"
 

@@ -25,8 +25,8 @@ from fleet_helpers import (
 )
 
 from fleet.cli import build_parser
-from fleet.config import load_config
-from fleet.zenoh_conf import free_loopback_port
+from fleet.node.session import free_loopback_port
+from fleet.scenario.config import load_config
 
 COMPOSE = ROOT / "docker-compose.yml"
 DOCKERFILE = ROOT / "Dockerfile"

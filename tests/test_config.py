@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from fleet.config import ConfigError, load_config, parse_number
+from fleet.scenario.config import ConfigError, load_config, parse_number
 
 PAPER = Path(__file__).resolve().parent.parent / "configs" / "paper.yaml"
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fleet.contract import (
+from fleet.wire.contract import (
     Command,
     CommandMsg,
     Keys,

@@ -9,11 +9,11 @@ from pathlib import Path
 import can
 from fleet_helpers import ROOT, fleet_cmd, read_rows, wait_until
 
-from fleet import world_node
-from fleet.can_codec import CMD_SET_INPUT_VEL, decode_frame, encode_heartbeat
-from fleet.config import load_config
-from fleet.gateway import GatewayWorld, ScriptedReadings
-from fleet.zenoh_conf import SessionOptions, free_loopback_port
+from fleet.node.session import SessionOptions, free_loopback_port
+from fleet.scenario.config import load_config
+from fleet.wire.can_codec import CMD_SET_INPUT_VEL, decode_frame, encode_heartbeat
+from fleet.world import shell as world_node
+from fleet.world.gateway import GatewayWorld, ScriptedReadings
 
 PAPER_CAN = ROOT / "configs" / "paper_can.yaml"
 

@@ -17,9 +17,9 @@ import zenoh
 from fleet_helpers import PAPER, ROOT, fleet_cmd, kill_all, wait_until
 from mcap.reader import make_reader
 
-from fleet.contract import Keys, decode_command, decode_control, decode_sensor, decode_stats
-from fleet.mcap_record import csvs_from_mcap, read_mcap, record_run_folder, report_from_mcap
-from fleet.zenoh_conf import SessionOptions, free_loopback_port, make_config
+from fleet.mcap.record import csvs_from_mcap, read_mcap, record_run_folder, report_from_mcap
+from fleet.node.session import SessionOptions, free_loopback_port, make_config
+from fleet.wire.contract import Keys, decode_command, decode_control, decode_sensor, decode_stats
 
 RUN_ID = "mcaptest"
 ROBOTS = (1, 2, 3)
@@ -247,7 +247,7 @@ def test_json_view_is_strict_json_and_keeps_the_bytes() -> None:
 
     import msgpack
 
-    from fleet.mcap_record import json_view, schema_name_for
+    from fleet.mcap.record import json_view, schema_name_for
 
     key = Keys(RUN_ID).command(2)
     payload = msgpack.packb({"schema": 1, "tick": 3, "t": float("nan"), "blob": b"\x00\x01",

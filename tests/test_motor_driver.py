@@ -10,7 +10,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from fleet import can_codec as cc
+from fleet.wire import can_codec as cc
 from sim_world.motor_driver import DifferentialDrive, DriverConfig, MotorDriver, addressed_node
 
 LIMIT = 2.0  # rev/s

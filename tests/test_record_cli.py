@@ -6,8 +6,8 @@ from pathlib import Path
 
 from fleet_helpers import PAPER, run_fleet
 
-from fleet.contract import decode_command, decode_sensor
-from fleet.mcap_record import message_counts, read_mcap
+from fleet.mcap.record import message_counts, read_mcap
+from fleet.wire.contract import decode_command, decode_sensor
 
 
 def test_a_recorded_paper_run_rebuilds_its_tables_from_the_mcap_alone(tmp_path: Path) -> None:

@@ -24,9 +24,9 @@ import pytest
 import zenoh
 from fleet_helpers import ROOT, fleet_cmd, kill_all, read_rows, run_fleet, wait_until
 
-from fleet.contract import Command, CommandMsg, Keys, encode_command
+from fleet.node.session import SessionOptions, free_loopback_port, make_config
 from fleet.status import query_status
-from fleet.zenoh_conf import SessionOptions, free_loopback_port, make_config
+from fleet.wire.contract import Command, CommandMsg, Keys, encode_command
 
 SECURITY = ROOT / "configs" / "security"
 SCENARIO = SECURITY / "paper_secure.yaml"

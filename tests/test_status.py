@@ -17,8 +17,8 @@ from fleet_helpers import (
     wait_for_ticks,
 )
 
+from fleet.node.session import SessionOptions
 from fleet.status import query_status, run_info
-from fleet.zenoh_conf import SessionOptions
 
 
 def test_status_lists_the_live_processes_and_a_sigkilled_robot_is_gone_within_a_second(

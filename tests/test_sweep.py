@@ -14,7 +14,7 @@ import pytest
 import yaml
 from fleet_helpers import PAPER, ROOT, children_of, is_running, kill_all, read_rows, wait_until
 
-from fleet.config import ConfigError
+from fleet.scenario.config import ConfigError
 from fleet.sweep import FIXED_COLUMNS, load_sweep, main
 
 LOSS = "faults.links[0].loss"

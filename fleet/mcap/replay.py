@@ -1,6 +1,6 @@
 """`fleet replay`: publish a recorded run's Zenoh messages again, byte for byte, at their pace.
 
-Every Zenoh put (and delete) of an MCAP recording (`fleet.mcap_record`) is published again
+Every Zenoh put (and delete) of an MCAP recording (`fleet.mcap.record`) is published again
 with its ORIGINAL msgpack bytes, on its recorded key or, with `run_id`, on the same key under
 ``fleet/<run_id>/...``. The pace follows the recorded receive times (`speed` 1), N times
 faster (`speed` N) or as fast as possible (`speed` 0). Liveliness changes are not replayed:
@@ -27,8 +27,7 @@ from pathlib import Path
 
 import zenoh
 
-from fleet.contract import ROOT, Keys
-from fleet.mcap_record import (
+from fleet.mcap.record import (
     SOURCE_DELETE,
     ZENOH_SOURCES,
     Record,
@@ -36,9 +35,10 @@ from fleet.mcap_record import (
     iter_records,
     session_options_from_args,
 )
-from fleet.zenoh_conf import SessionOptions, make_config
+from fleet.node.session import SessionOptions, make_config
+from fleet.wire.contract import ROOT, Keys
 
-log = logging.getLogger("fleet.replay")
+log = logging.getLogger("fleet.mcap.replay")
 
 EXIT_OK = 0
 EXIT_NO_SUBSCRIBER = 4

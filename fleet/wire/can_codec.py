@@ -2,7 +2,7 @@
 
 Why this module exists: the robots talk to their (emulated) ODrive axes with the same frames
 a real ODrive accepts, so the controller code, the logs and any bus tooling stay valid when
-the emulator is swapped for hardware. Payloads are laid out by ``fleet/odrive.dbc`` and
+the emulator is swapped for hardware. Payloads are laid out by ``fleet/wire/odrive.dbc`` and
 encoded/decoded by cantools only, so the DBC is the single source of truth for the layout.
 
 Identifiers are 11-bit standard ids ``node_id << 5 | cmd_id`` (node 0..63, cmd 0..31). The DBC
@@ -94,7 +94,7 @@ class DecodedFrame:
 @lru_cache(maxsize=1)
 def load_database() -> Database:
     """The ODrive DBC, read as package data so it also works from an installed wheel/zip."""
-    text = resources.files("fleet").joinpath(DBC_RESOURCE).read_text(encoding="utf-8")
+    text = resources.files("fleet.wire").joinpath(DBC_RESOURCE).read_text(encoding="utf-8")
     return cantools.database.load_string(text, database_format="dbc")
 
 

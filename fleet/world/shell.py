@@ -6,7 +6,7 @@ k is in, bounded by a counted timeout; the same seed gives the same run, number 
 and `realtime` (ticks at the wall-clock period dt; commands apply when they arrive, late or
 missing ones are counted).
 
-Faults act on the data inside the messages (`fleet.links.OutLink`), never on the envelope
+Faults act on the data inside the messages (`fleet.node.links.OutLink`), never on the envelope
 that ends a tick. Scheduled process faults: a robot kills itself at its tick (the world then
 drops it from the barrier and keeps its last pose), the world asks its launcher to restart
 it at `restart_at`; the world kills itself at its `kill_at`, and `--resume` continues the
@@ -33,9 +33,14 @@ from typing import Any, TextIO
 import numpy as np
 import zenoh
 
-from fleet.can_codec import FrameError, pack_frame, unpack_frame
-from fleet.config import ScenarioConfig
-from fleet.contract import (
+from fleet.faults import SensorFaults, fault_event
+from fleet.node.inbox import Inbox
+from fleet.node.links import LinkCounters, OutLink, merge_link_counts
+from fleet.node.session import SessionOptions, make_config
+from fleet.runfolder.writer import RunRecorder, last_recorded_tick
+from fleet.scenario.config import ScenarioConfig
+from fleet.wire.can_codec import FrameError, pack_frame, unpack_frame
+from fleet.wire.contract import (
     CanMsg,
     Command,
     CommandMsg,
@@ -56,12 +61,7 @@ from fleet.contract import (
     newest,
     sensor_link,
 )
-from fleet.faults import SensorFaults, fault_event
-from fleet.inbox import Inbox
-from fleet.links import LinkCounters, OutLink, merge_link_counts
-from fleet.recorder import RunRecorder, last_recorded_tick
-from fleet.world_api import WorldBackend
-from fleet.zenoh_conf import SessionOptions, make_config
+from fleet.world.backend import WorldBackend
 from robots.control import ellipse_value
 from sim_world.kinematics import formation_errors_truth
 

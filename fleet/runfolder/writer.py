@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from fleet.config import ScenarioConfig
+from fleet.scenario.config import ScenarioConfig
 
 STATES_HEADER = ["t", "robot", "x", "y", "theta", "v", "w"]
 COMMANDS_HEADER = ["t", "robot", "v", "w"]

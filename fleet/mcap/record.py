@@ -56,8 +56,8 @@ from mcap.records import Attachment, Channel, DataEnd, Header, Message, Metadata
 from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, Writer
 
-from fleet.contract import ROOT, Keys
-from fleet.zenoh_conf import SessionOptions, make_config
+from fleet.node.session import SessionOptions, make_config
+from fleet.wire.contract import ROOT, Keys
 
 log = logging.getLogger("fleet.mcap")
 
@@ -226,7 +226,7 @@ class McapSink:
     """An MCAP writer with the fleet's channel layout: channels and schemas made on first use."""
 
     def __init__(self, stream: IO[bytes], chunk_size: int = CHUNK_SIZE,
-                 library: str = "fleet.mcap_record") -> None:
+                 library: str = "fleet.mcap.record") -> None:
         self._stream = stream
         self.writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self.writer.start(profile="", library=library)
@@ -557,7 +557,7 @@ def record_run_folder(run_dir: Path, mcap_path: Path) -> Path:
     tmp = mcap_path.with_name(mcap_path.name + ".tmp")
     sim_to_wall: dict[int, int] = {}
     with open(tmp, "wb") as stream:
-        sink = McapSink(stream, library="fleet.mcap_record (run folder)")
+        sink = McapSink(stream, library="fleet.mcap.record (run folder)")
         if mcap_path.exists():
             _copy_recording(mcap_path, sink, sim_to_wall)
         _write_run_folder(run_dir, sink, sim_to_wall)

@@ -1,7 +1,7 @@
 """The one interface a world implements, so that a hardware gateway can replace `sim_world`.
 
 Like python-can's `BusABC`, a backend overrides two methods, `sense` and `actuate`; the
-protocol shell (`fleet.world_node`: Zenoh, the clocks, liveliness, validation, recording) is
+protocol shell (`fleet.world.shell`: Zenoh, the clocks, liveliness, validation, recording) is
 written once and drives any backend.
 """
 
@@ -14,7 +14,7 @@ from typing import Any
 import can
 import numpy as np
 
-from fleet.contract import Reading
+from fleet.wire.contract import Reading
 
 
 class WorldBackend(ABC):

@@ -1,7 +1,7 @@
 """A hardware-gateway world: the worked example of swapping `sim_world` for real robots.
 
 It honours the same topic contract as the simulator (it is driven by the same protocol
-shell, `fleet.world_node`), but its readings come from a pluggable `ReadingSource` (a range /
+shell, `fleet.world.shell`), but its readings come from a pluggable `ReadingSource` (a range /
 bearing sensor driver on a real robot; a scripted file in tests) and the robots' wheel frames
 go to a python-can bus (socketcan on a real robot), with the drivers' frames coming back.
 It knows no ground truth, so its run folder has commands.csv but no states/errors.
@@ -21,10 +21,10 @@ from typing import Any
 
 import can
 
-from fleet.can_codec import CMD_GET_ENCODER_ESTIMATES, CMD_HEARTBEAT, split_id
-from fleet.config import ScenarioConfig
-from fleet.contract import Reading
-from fleet.world_api import WorldBackend
+from fleet.scenario.config import ScenarioConfig
+from fleet.wire.can_codec import CMD_GET_ENCODER_ESTIMATES, CMD_HEARTBEAT, split_id
+from fleet.wire.contract import Reading
+from fleet.world.backend import WorldBackend
 
 
 class ReadingSource(ABC):

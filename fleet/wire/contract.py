@@ -158,7 +158,7 @@ class CommandMsg:
 @dataclass(frozen=True)
 class CanMsg:
     """CAN frames on ``robot/<id>/can/tx`` (robot -> drivers) or ``.../can/rx`` (drivers ->
-    robot), each frame in the compact binary form of `fleet.can_codec.pack_frame`."""
+    robot), each frame in the compact binary form of `fleet.wire.can_codec.pack_frame`."""
 
     tick: int
     t: float

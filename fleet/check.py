@@ -22,21 +22,22 @@ from typing import Any
 
 import numpy as np
 
-from fleet.scenario.config import ScenarioConfig, load_config
-from robots.control import (
-    EQUALITY_RTOL,
-    Feasibility,
-    create_controller,
-    ellipse_value,
-    formation_errors,
+from fleet.scenario.config import ConfigError, ScenarioConfig, load_config
+from robots.api import GuardedLaw
+from robots.control import EQUALITY_RTOL, Feasibility, ellipse_value, formation_errors
+from robots.registry import (
+    PluginError,
+    controller_label,
+    follower_spec,
+    make_law,
+    make_trajectory,
 )
-from robots.trajectory import create_trajectory
 from sim_world.kinematics import relative_measurements, saturate_to_ellipse, unicycle_step
 
 SETTLE_THRESHOLD = 0.05  # m, the same level as the run's summary (fleet.report)
 # Controllers whose commands are proven to stay inside (3) when Theorem 1 holds; a predicted
 # excursion for them is a bug or a broken hypothesis, for the others it is expected.
-ELLIPSE_RESPECTING = ("paper", "sign")
+ELLIPSE_RESPECTING = ("paper", "sign", "paper-predictive")
 # Slack on "> 1" so that a command exactly on the boundary, up to rounding, is not a failure.
 ELLIPSE_TOLERANCE = 1e-9
 
@@ -78,6 +79,8 @@ class FollowerPrediction:
     max_e: float
     max_ellipse: float  # of the command as sent, before the world saturates it
     saturations: int  # ticks on which the world cut this robot's command
+    controller_errors: int = 0  # ticks the law failed on (the robot would stop)
+    last_controller_error: str = ""
 
 
 @dataclass(frozen=True)
@@ -85,6 +88,18 @@ class Violation:
     kind: str  # theorem1 | head_ellipse | head_speed | ellipse
     subject: str  # "pair 2->3" or "robot 1"
     message: str
+
+
+@dataclass(frozen=True)
+class PluginCheck:
+    """(d): a follower's controller imported, its signature checked, run over PROBES."""
+
+    follower: int
+    controller: str
+    source: str  # built-in, an entry point, or module:function
+    stamps: tuple[str, ...]  # the optional inputs its law takes
+    probes_ok: int
+    probe_error: str  # "" if every probe gave a finite (v, w)
 
 
 @dataclass
@@ -98,6 +113,7 @@ class CheckReport:
     head: HeadCheck
     predictions: list[FollowerPrediction]
     head_saturations: int
+    plugins: list[PluginCheck] = field(default_factory=list)
     violations: list[Violation] = field(default_factory=list)
     elapsed_s: float = 0.0
 
@@ -112,7 +128,8 @@ class CheckReport:
 def _check_pairs(config: ScenarioConfig) -> tuple[list[PairCheck], list[Violation]]:
     pairs, violations = [], []
     for leader, follower, result in config.feasibility:
-        pairs.append(PairCheck(leader, follower, config.robot(follower).controller.kind, result))
+        pairs.append(PairCheck(leader, follower,
+                               controller_label(config.robot(follower).controller), result))
         if not result.feasible:
             violations.append(Violation(
                 "theorem1", f"pair {leader}->{follower}",
@@ -126,7 +143,7 @@ def _check_pairs(config: ScenarioConfig) -> tuple[list[PairCheck], list[Violatio
 
 def _check_head(config: ScenarioConfig) -> tuple[HeadCheck, list[Violation]]:
     head, follower = config.robots[0], config.robots[1]
-    trajectory = create_trajectory(head.trajectory or {"kind": "paper"})
+    trajectory = make_trajectory(head.trajectory)
     # Every tick the run commands, plus t = duration itself: the check covers [0, duration].
     times = np.arange(config.n_ticks + 1) * config.dt
     inputs = np.array([trajectory(float(t)) for t in times])
@@ -174,12 +191,9 @@ def _settling_time(t: np.ndarray, e: np.ndarray, threshold: float) -> float | No
 def _simulate(config: ScenarioConfig) -> tuple[list[FollowerPrediction], int]:
     robots = config.robots
     n, ticks, dt = len(robots), config.n_ticks, config.dt
-    trajectory = create_trajectory(robots[0].trajectory or {"kind": "paper"})
-    controllers = [
-        create_controller(r.controller.kind, r.a, r.b, r.d,  # type: ignore[arg-type]
-                          r.controller.k1, r.controller.k2)
-        for r in robots[1:]
-    ]
+    trajectory = make_trajectory(robots[0].trajectory)
+    controllers = [make_law(r.controller, follower_spec(r), f"robots[{n + 1}].controller")
+                   for n, r in enumerate(robots[1:])]
     d = [float(r.d) for r in robots[1:]]  # type: ignore[arg-type]
     a = np.array([r.a for r in robots])
     b = np.array([r.b for r in robots])
@@ -200,8 +214,11 @@ def _simulate(config: ScenarioConfig) -> tuple[list[FollowerPrediction], int]:
         for m, controller in enumerate(controllers):
             x_ij, y_ij = formation_errors(l_all[m], psi_all[m], d[m])
             e[k, m] = math.hypot(x_ij, y_ij)
-            # v_i is the leader's command as sent, as the robot node receives it.
-            v[m + 1], w[m + 1] = controller(x_ij, y_ij, float(v[m]), beta_all[m])
+            # v_i is the leader's command as sent, as the robot node receives it; the
+            # reading and the leader's command are of this tick (no delay).
+            t_k = k * dt
+            v[m + 1], w[m + 1] = controller(l_all[m], psi_all[m], beta_all[m], float(v[m]),
+                                            float(w[m]), t_k, t_k, t_k)
             ellipse[k, m] = ellipse_value(float(v[m + 1]), float(w[m + 1]),
                                           robots[m + 1].a, robots[m + 1].b)
         v_sat, w_sat, saturated = saturate_to_ellipse(v, w, a, b)
@@ -212,20 +229,59 @@ def _simulate(config: ScenarioConfig) -> tuple[list[FollowerPrediction], int]:
     for m, robot in enumerate(robots[1:]):
         finite = e[:, m][np.isfinite(e[:, m])]
         predictions.append(FollowerPrediction(
-            leader=robot.id - 1, follower=robot.id, controller=robot.controller.kind,
+            leader=robot.id - 1, follower=robot.id, controller=controller_label(robot.controller),
             settling_time=_settling_time(t, e[:, m], SETTLE_THRESHOLD),
             final_e=float(e[-1, m]),
             max_e=float(finite.max()) if len(finite) else math.nan,
             max_ellipse=float(np.nanmax(ellipse[:, m])) if np.isfinite(ellipse[:, m]).any()
             else math.nan,
             saturations=int(cut[m + 1]),
+            controller_errors=controllers[m].errors,
+            last_controller_error=controllers[m].last_error,
         ))
     return predictions, int(cut[0])
+
+
+# (l/d, psi, beta, v_i, w_i): at the target, off to each side, far, close, behind, turning.
+PROBES = ((1.0, 0.0, 0.0, 0.5, 0.0), (1.5, 0.4, 0.3, 0.8, 0.2), (0.6, -0.7, -0.5, 0.2, -0.3),
+          (3.0, 2.5, 1.0, 0.0, 0.0), (1.0, math.pi, -math.pi / 2, 1.0, 0.5))
+
+
+def _check_plugins(config: ScenarioConfig) -> tuple[list[PluginCheck], list[Violation]]:
+    """(d): a fresh law per follower (its state kept apart from (c)'s), over PROBES."""
+    from robots.registry import known_names
+
+    names = known_names()
+    checks, violations = [], []
+    for n, robot in enumerate(config.robots[1:]):
+        label = controller_label(robot.controller)
+        law: GuardedLaw = make_law(robot.controller, follower_spec(robot),
+                                   f"robots[{n + 1}].controller")
+        source = (f"module {robot.controller.entry}" if robot.controller.entry
+                  else names.get(robot.controller.kind, "?"))
+        d = float(robot.d)  # type: ignore[arg-type]
+        for k, (l_d, psi, beta, v_i, w_i) in enumerate(PROBES):
+            t = k * config.dt
+            law(l_d * d, psi, beta, v_i, w_i, t, t, t)
+        checks.append(PluginCheck(robot.id, label, source, law.stamps,
+                                  len(PROBES) - law.errors, law.last_error))
+        if law.errors:
+            violations.append(Violation(
+                "controller", f"robot {robot.id}",
+                f"robot {robot.id}: controller {label!r} failed {law.errors} of "
+                f"{len(PROBES)} probe readings ({law.last_error})"))
+    return checks, violations
 
 
 def _check_predictions(predictions: list[FollowerPrediction]) -> list[Violation]:
     violations = []
     for p in predictions:
+        if p.controller_errors:
+            violations.append(Violation(
+                "controller", f"robot {p.follower}",
+                f"robot {p.follower}: controller {p.controller!r} failed on "
+                f"{p.controller_errors} predicted ticks (it would stop there); first failure "
+                f"logged, last: {p.last_controller_error}"))
         if p.controller in ELLIPSE_RESPECTING and not p.max_ellipse <= 1.0 + ELLIPSE_TOLERANCE:
             violations.append(Violation(
                 "ellipse", f"pair {p.leader}->{p.follower}",
@@ -242,12 +298,14 @@ def check_scenario(config: ScenarioConfig) -> CheckReport:
     start = time.perf_counter()
     pairs, violations = _check_pairs(config)
     head, head_violations = _check_head(config)
+    plugins, plugin_violations = _check_plugins(config)
     predictions, head_saturations = _simulate(config)
     report = CheckReport(
         source=config.source, name=config.name, dt=config.dt, duration=config.duration,
         ticks=config.n_ticks, pairs=pairs, head=head, predictions=predictions,
-        head_saturations=head_saturations,
-        violations=violations + head_violations + _check_predictions(predictions),
+        head_saturations=head_saturations, plugins=plugins,
+        violations=violations + head_violations + plugin_violations
+        + _check_predictions(predictions),
     )
     report.elapsed_s = time.perf_counter() - start
     return report
@@ -298,6 +356,12 @@ def format_report(report: CheckReport) -> str:
           f"{p.final_e:.3g}", f"{p.max_e:.3g}", f"{p.max_ellipse:.4g}", str(p.saturations)]
          for p in report.predictions])
     out.append(f"head (robot {report.head.robot}) saturated ticks: {report.head_saturations}")
+    out += ["", f"(d) controllers: imported, signature checked, {len(PROBES)} probe readings"]
+    out += _table(
+        ["robot", "controller", "from", "stamps", "probes ok", "predicted failures"],
+        [[str(c.follower), c.controller, c.source, ",".join(c.stamps) or "-",
+          f"{c.probes_ok}/{len(PROBES)}", str(p.controller_errors)]
+         for c, p in zip(report.plugins, report.predictions)])
     out.append("")
     if report.ok:
         out.append(f"PASS: no violation ({report.elapsed_s:.3f} s)")
@@ -311,5 +375,8 @@ def run_check(path: str, overrides: dict[str, Any] | None = None) -> tuple[int, 
     """Load `path` (an infeasible pair is reported, not refused; any other broken value
     raises ConfigError), check it; returns (0 if no violation else 1, the report's text)."""
     config = load_config(path, overrides, allow_infeasible=True)
-    report = check_scenario(config)
+    try:
+        report = check_scenario(config)
+    except PluginError as exc:  # unknown or unloadable: the same line as `fleet run` gives
+        raise ConfigError(config.source, exc.key, exc.rule) from exc
     return (0 if report.ok else 1), format_report(report)

@@ -14,6 +14,18 @@ from typing import Any
 
 from fleet.node.session import SessionOptions, robot_options, world_options
 from fleet.scenario.config import ConfigError, ScenarioConfig, load_config
+from robots.registry import PluginError
+
+
+def check_plugins(config: ScenarioConfig) -> None:
+    """Every controller, trajectory and world the scenario names resolves and builds (the
+    scenario model does not know the registry); a failure is a ConfigError of the file."""
+    from robots.registry import check_plugins as check
+
+    try:
+        check(config)
+    except PluginError as exc:
+        raise ConfigError(config.source, exc.key, exc.rule) from exc
 
 EXIT_CONFIG = 2
 
@@ -63,6 +75,7 @@ def _load(args: argparse.Namespace) -> tuple[ScenarioConfig, dict[str, Any]]:
     overrides = _overrides(args)
     config = load_config(args.config, overrides,
                          allow_infeasible=True if args.allow_infeasible else None)
+    check_plugins(config)
     for leader, follower, result in config.feasibility:
         if not result.feasible:
             logging.getLogger("fleet").warning(
@@ -133,6 +146,8 @@ def _print_result(out_dir: Path, summary: dict[str, Any] | None, figures: list[P
     saturations = summary.get("world", {}).get("saturations", {})
     if any(saturations.values()):
         print(f"saturated commands (world limit): {saturations}")
+    if any(summary.get("controller_errors", {}).values()):
+        print(f"controller errors (robot commanded a stop): {summary['controller_errors']}")
     print(f"run folder: {out_dir}")
     if figures:
         print(f"figures:    {figures[0].parent}/ ({', '.join(f.name for f in figures)})")
@@ -297,6 +312,18 @@ def cmd_check(args: argparse.Namespace) -> int:
     return code
 
 
+def cmd_new_controller(args: argparse.Namespace) -> int:
+    from fleet.new_controller import write_skeleton
+
+    try:
+        folder = write_skeleton(args.name, Path(args.out) if args.out else None)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    print(f"wrote {folder}/ (pip install -e {folder}; then controller: {args.name})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fleet", description="Column formation control as a multi-process fleet over Zenoh")
@@ -398,11 +425,18 @@ def build_parser() -> argparse.ArgumentParser:
                                        "and a figure side by side")
     p.add_argument("config", help="scenario YAML")
     p.add_argument("--controllers", default="paper,linear,l-psi",
-                   help="comma-separated: paper, sign, linear, l-psi")
+                   help="comma-separated controller names: paper, sign, linear, l-psi, "
+                        "paper-predictive, an installed plugin, or module:function")
     p.add_argument("--out", type=Path, help="folder (default runs/compare-<name>)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config key, for every run")
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("new-controller", help="write an installable controller package "
+                                              "skeleton (pyproject, factory, test)")
+    p.add_argument("name", help="the controller's name, e.g. my-controller")
+    p.add_argument("--out", help="folder to create (default ./<name>)")
+    p.set_defaults(func=cmd_new_controller)
 
     p = sub.add_parser("check", help="pre-flight check: Theorem 1 per pair, the head's "
                                      "trajectory, a predicted run; non-zero on a violation")

@@ -18,8 +18,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from fleet.scenario.config import ScenarioConfig, load_config
-from robots.control import CONTROLLERS
+from fleet.scenario.config import ControllerSpec, ScenarioConfig, load_config
+from robots.registry import PYTHON, PluginError, known_names, resolve_controller
 
 
 def wheel_limits(config: ScenarioConfig) -> dict[int, tuple[float, float]]:
@@ -60,6 +60,7 @@ def analyse_run(run_dir: Path, config: ScenarioConfig) -> dict[str, Any]:
         "ticks_outside_ellipse": sum(violations.values()),
         "saturations": sum(summary["world"]["saturations"].values()),
         "max_wheel_speed_over_V": max(peaks[r.id] for r in config.robots[1:]),
+        "controller_errors": sum(summary.get("controller_errors", {}).values()),
         "pairs": pairs,
     }
 
@@ -68,13 +69,21 @@ def run_compare(config_path: str, controllers: Sequence[str], out_dir: Path, *,
                 overrides: dict[str, Any] | None = None, show_progress: bool = True
                 ) -> tuple[list[dict[str, Any]], list[Path]]:
     """Run the scenario once per controller (same seed), write the table and the figure."""
-    unknown = [c for c in controllers if c not in CONTROLLERS]
+    unknown, reasons = [], []
+    for name in controllers:  # built-ins, entry points and module:function, as a scenario's
+        spec = ControllerSpec(PYTHON, name) if ":" in name else ControllerSpec(name)
+        try:
+            resolve_controller(spec, "--controllers")
+        except PluginError as exc:
+            unknown.append(name)
+            reasons.append(exc.rule)
     if unknown:
-        raise ValueError(f"--controllers: unknown {unknown}; expected some of {CONTROLLERS}")
+        raise ValueError(f"--controllers: unknown {unknown}; expected some of "
+                         f"{', '.join(known_names())} or module:function ({reasons[0]})")
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = []
     for name in controllers:
-        run_dir = out_dir / name
+        run_dir = out_dir / name.replace(":", "--").replace("/", "_")
         args = [sys.executable, "-m", "fleet", "run", config_path, "--out", str(run_dir),
                 "--quiet", "--no-figures", "--set", f"controller={name}"]
         for key, value in (overrides or {}).items():
@@ -90,7 +99,7 @@ def run_compare(config_path: str, controllers: Sequence[str], out_dir: Path, *,
     table = out_dir / "compare.csv"
     columns = ["controller", "outcome", "final_E", "max_E_after_20s", "settling_time",
                "max_ellipse", "ticks_outside_ellipse", "saturations",
-               "max_wheel_speed_over_V", "error"]
+               "max_wheel_speed_over_V", "controller_errors", "error"]
     with open(table, "w", newline="") as f:
         writer = csv.DictWriter(f, columns, extrasaction="ignore")
         writer.writeheader()
@@ -146,7 +155,8 @@ def _figure(rows: list[dict[str, Any]], path: Path) -> Path:
 
 def format_table(rows: list[dict[str, Any]]) -> str:
     lines = [f"{'controller':>10} {'final E':>10} {'max E>20s':>10} {'settle s':>9} "
-             f"{'max ellipse':>11} {'outside':>8} {'saturated':>9} {'wheel/V':>8}"]
+             f"{'max ellipse':>11} {'outside':>8} {'saturated':>9} {'wheel/V':>8} "
+             f"{'ctl err':>7}"]
     for r in rows:
         if "error" in r and "run" not in r:
             lines.append(f"{r['controller']:>10} failed: {r['error'][:80]}")
@@ -154,5 +164,6 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         settle = "-" if r["settling_time"] is None else f"{r['settling_time']:.2f}"
         lines.append(f"{r['controller']:>10} {r['final_E']:10.3g} {r['max_E_after_20s']:10.3g} "
                      f"{settle:>9} {r['max_ellipse']:11.4f} {r['ticks_outside_ellipse']:8d} "
-                     f"{r['saturations']:9d} {r['max_wheel_speed_over_V']:8.3f}")
+                     f"{r['saturations']:9d} {r['max_wheel_speed_over_V']:8.3f} "
+                     f"{r['controller_errors']:7d}")
     return "\n".join(lines)

@@ -14,6 +14,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from robots.api import ControlLaw, ControllerFactory, FollowerSpec
+
 Controller = Callable[[float, float, float, float], tuple[float, float]]
 
 # Relative tolerance for Remark 3's equality case: constraints written as sqrt(2) in one
@@ -109,20 +111,22 @@ def create_controller(
     kind: str, a_j: float, b_j: float, d_j: float, k1: float = 1.0, k2: float = 1.0,
     offset: float | None = None,
 ) -> Controller:
-    """The controller named `kind`: 'paper' (24)-(25), 'sign' (16)-(17), 'linear' (11)-(12),
-    'l-psi' (Das et al.'s separation-bearing baseline, `create_lpsi_controller`).
+    """The built-in controller named `kind` in the (x_ij, y_ij, v_i, beta_ij) form: 'paper'
+    (24)-(25), 'sign' (16)-(17), 'linear' (11)-(12), 'l-psi' (Das et al.'s
+    separation-bearing baseline, `create_lpsi_controller`).
 
     `offset` is used by 'l-psi' only (None: its default, LPSI_DEFAULT_OFFSET_RATIO * d_j).
+    The robots select controllers through `robots.registry`, which also finds plugins.
     """
-    if kind == "paper":
-        return create_paper_controller(a_j, b_j, d_j)
-    if kind == "sign":
-        return create_sign_controller(a_j, b_j, d_j)
-    if kind == "linear":
-        return create_linear_controller(k1, k2, d_j)
-    if kind == "l-psi":
-        return create_lpsi_controller(d_j, k1, k2, offset)
-    raise ValueError(f"unknown controller {kind!r}; expected one of {', '.join(CONTROLLERS)}")
+    makers: dict[str, Callable[[], Controller]] = {
+        "paper": lambda: create_paper_controller(a_j, b_j, d_j),
+        "sign": lambda: create_sign_controller(a_j, b_j, d_j),
+        "linear": lambda: create_linear_controller(k1, k2, d_j),
+        "l-psi": lambda: create_lpsi_controller(d_j, k1, k2, offset),
+    }
+    if kind not in makers:
+        raise ValueError(f"unknown controller {kind!r}; expected one of {', '.join(CONTROLLERS)}")
+    return makers[kind]()
 
 
 @dataclass(frozen=True)
@@ -243,3 +247,54 @@ def create_lpsi_controller(
         return v_j, w_j
 
     return controller
+
+
+# --- the built-ins behind the controller interface (robots.api) --------------------------
+
+
+def _param(spec: FollowerSpec, name: str, default: float) -> float:
+    value = spec.params.get(name, default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"params.{name}: expected a number, got {value!r}")
+    return float(value)
+
+
+def as_law(controller: Controller, d_j: float) -> ControlLaw:
+    """A (x_ij, y_ij, v_i, beta_ij) controller as a law of the interface: (9)-(10) first."""
+
+    def law(l: float, psi: float, beta: float, v_i: float, w_i: float, t: float
+            ) -> tuple[float, float]:
+        x_ij, y_ij = formation_errors(l, psi, d_j)
+        return controller(x_ij, y_ij, v_i, beta)
+
+    return law
+
+
+def paper_factory(spec: FollowerSpec) -> ControlLaw:
+    """(24)-(25)."""
+    return as_law(create_paper_controller(spec.a, spec.b, spec.d), spec.d)
+
+
+def sign_factory(spec: FollowerSpec) -> ControlLaw:
+    """(16)-(17)."""
+    return as_law(create_sign_controller(spec.a, spec.b, spec.d), spec.d)
+
+
+def linear_factory(spec: FollowerSpec) -> ControlLaw:
+    """(11)-(12); params k1, k2 (default 1)."""
+    return as_law(create_linear_controller(_param(spec, "k1", 1.0), _param(spec, "k2", 1.0),
+                                           spec.d), spec.d)
+
+
+def lpsi_factory(spec: FollowerSpec) -> ControlLaw:
+    """Das et al.'s l-psi baseline; params k1, k2 (default 1), offset (default 0.2 d)."""
+    offset = spec.params.get("offset")
+    return as_law(create_lpsi_controller(
+        spec.d, _param(spec, "k1", 1.0), _param(spec, "k2", 1.0),
+        None if offset is None else _param(spec, "offset", 0.0)), spec.d)
+
+
+BUILTIN_FACTORIES: dict[str, ControllerFactory] = {
+    "paper": paper_factory, "sign": sign_factory, "linear": linear_factory,
+    "l-psi": lpsi_factory,
+}

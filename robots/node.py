@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
 import os
 import queue
 import signal
@@ -54,8 +53,7 @@ from fleet.wire.contract import (
     newest,
     sensor_link,
 )
-from robots.control import create_controller, formation_errors
-from robots.trajectory import create_trajectory
+from robots.registry import follower_spec, make_law, make_trajectory
 
 log = logging.getLogger("fleet.robot")
 
@@ -77,11 +75,11 @@ class RobotNode:
         self.has_follower = robot_id < len(config.robots)
         self.leader = robot_id - 1
         if self.is_head:
-            self.trajectory = create_trajectory(self.spec.trajectory or {"kind": "paper"})
+            self.trajectory = make_trajectory(self.spec.trajectory)
         else:
-            c = self.spec.controller
-            self.controller = create_controller(c.kind, self.spec.a, self.spec.b,
-                                                self.spec.d, c.k1, c.k2)  # type: ignore[arg-type]
+            # Built-in or plugin, behind the guard of robots.api: a failing law stops the robot.
+            self.controller = make_law(self.spec.controller, follower_spec(self.spec))
+        self.halted = True  # no command computed yet, or stopped since: reset the law first
         self.kill_windows = [(f.kill_at, f.down_until) for f in config.faults.processes
                              if f.robot_id == robot_id]
         self.inbox = Inbox()
@@ -112,17 +110,21 @@ class RobotNode:
             return self.trajectory(t)
         reading = self.reading
         if reading is None or t - reading.t > self.safety.max_reading_age + 1e-9:
+            self.halted = True
             return 0.0, 0.0  # no fresh sight of the leader: stop rather than guess
         leader = self.leader_cmd
         if leader is None or t - leader.t > self.safety.max_leader_age + 1e-9:
-            leader_v = 0.0  # stale: assume the leader stopped
+            leader_v, leader_w, leader_t = 0.0, 0.0, None  # stale: assume the leader stopped
         else:
-            leader_v = leader.v
-        x_ij, y_ij = formation_errors(reading.l, reading.psi, self.spec.d)  # type: ignore[arg-type]
-        v, w = self.controller(x_ij, y_ij, leader_v, reading.beta)
-        if not (math.isfinite(v) and math.isfinite(w)):
-            self.last_error = f"tick {tick}: non-finite command ({v}, {w}); stopping"
-            return 0.0, 0.0
+            leader_v, leader_w, leader_t = leader.v, leader.w, leader.t
+        if self.halted:
+            self.controller.reset()
+            self.halted = False
+        errors = self.controller.errors
+        v, w = self.controller(reading.l, reading.psi, reading.beta, leader_v, leader_w, t,
+                               reading.t, leader_t)
+        if self.controller.errors != errors:
+            self.last_error = f"tick {tick}: {self.controller.last_error}"
         return v, w
 
     def _answer(self, tick: int, t: float) -> None:
@@ -328,6 +330,7 @@ class RobotNode:
                                                     (0.0, 0.0)))
             self.cmd_out.send_unfaulted(payload)
             self.stopped_for_silence = True
+            self.halted = True
 
     # --- the run -------------------------------------------------------------------------
 
@@ -377,8 +380,9 @@ class RobotNode:
                 self.serving = True
                 self.last_heard = time.monotonic()
             self._serve()
-            session.put(keys.stats(self.id),
-                        encode_stats(self.id, self._counters_with_faults(), self.last_error))
+            session.put(keys.stats(self.id), encode_stats(
+                self.id, self._counters_with_faults(), self.last_error,
+                controller_errors=0 if self.is_head else self.controller.errors))
 
     def _serve(self) -> None:
         """The main thread keeps the control plane: signals, the end, and the silence

@@ -19,7 +19,7 @@ from typing import Any
 import yaml
 
 from fleet.faults import FaultPlan
-from robots.control import CONTROLLERS, Feasibility, theorem1_feasibility, wheel_constraint
+from robots.control import Feasibility, theorem1_feasibility, wheel_constraint
 from robots.trajectory import TRAJECTORY_KINDS, create_trajectory
 
 CLOCKS = ("lockstep", "realtime")
@@ -92,9 +92,20 @@ class NoiseSpec:
 
 @dataclass(frozen=True)
 class ControllerSpec:
+    """A follower's controller: a name the registry resolves (robots.registry; not checked
+    here), or kind python with entry 'module:function'; params go to its factory."""
+
     kind: str = "paper"
-    k1: float = 1.0
-    k2: float = 1.0
+    entry: str | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def k1(self) -> float:
+        return float(self.params.get("k1", 1.0))
+
+    @property
+    def k2(self) -> float:
+        return float(self.params.get("k2", 1.0))
 
 
 @dataclass(frozen=True)
@@ -205,6 +216,8 @@ class ScenarioConfig:
             "faults": copy.deepcopy(self.raw.get("faults") or {}),
             "can": dict(vars(self.can)),
             "robots": [_robot_mapping(r) for r in self.robots],
+            # A plugin world, resolved by robots.registry at loading (default: sim_world).
+            **({"world": copy.deepcopy(self.raw["world"])} if "world" in self.raw else {}),
         }
 
 
@@ -213,8 +226,9 @@ def _robot_mapping(robot: RobotSpec) -> dict[str, Any]:
     if robot.d is not None:
         out["d"] = robot.d
         out["noise"] = {"l": robot.noise.l, "psi": robot.noise.psi, "beta": robot.noise.beta}
-        out["controller"] = {"kind": robot.controller.kind, "k1": robot.controller.k1,
-                             "k2": robot.controller.k2}
+        c = robot.controller
+        out["controller"] = {"kind": c.kind, **({"entry": c.entry} if c.entry else {}),
+                             "params": copy.deepcopy(c.params)}
     if robot.trajectory is not None:
         out["trajectory"] = robot.trajectory
     if robot.wheels is not None:
@@ -282,22 +296,30 @@ class _Reader:
 ROBOT_KEYS = {"id", "pose", "a", "b", "wheels", "d", "noise", "controller", "trajectory", "can",
               "zenoh_config"}
 TOP_KEYS = {"name", "seed", "clock", "dt", "duration", "tick_timeout", "controller", "robots",
-            "zenoh", "allow_infeasible", "noise", "safety", "faults", "can"}
+            "zenoh", "allow_infeasible", "noise", "safety", "faults", "can", "world"}
 
 
 def _read_controller(rd: _Reader, value: Any, key: str, default: ControllerSpec) -> ControllerSpec:
     if value is None:
         return default
-    if isinstance(value, str):
-        value = {"kind": value}
+    if isinstance(value, str):  # a name, or the shorthand of kind python: 'module:function'
+        value = {"kind": "python", "entry": value} if ":" in value else {"kind": value}
     spec = rd.mapping(value, key)
-    rd.known(spec, key, {"kind", "k1", "k2"})
-    kind = rd.choice(spec.get("kind", default.kind), f"{key}.kind", CONTROLLERS)
-    return ControllerSpec(
-        kind,
-        rd.number(spec.get("k1", default.k1), f"{key}.k1", positive=True),
-        rd.number(spec.get("k2", default.k2), f"{key}.k2", positive=True),
-    )
+    rd.known(spec, key, {"kind", "entry", "params", "k1", "k2"})
+    kind = spec.get("kind", default.kind)
+    if not isinstance(kind, str) or not kind:
+        raise rd.fail(f"{key}.kind", f"must be a controller name, got {kind!r}")
+    entry = spec.get("entry")
+    if entry is not None and not isinstance(entry, str):
+        raise rd.fail(f"{key}.entry", f"must be 'module:function', got {entry!r}")
+    params = dict(rd.mapping(spec.get("params"), f"{key}.params"))
+    for legacy in ("k1", "k2"):  # the gains of linear and l-psi, before params existed
+        if legacy in spec:
+            params[legacy] = spec[legacy]
+    for gain in ("k1", "k2"):
+        if gain in params:
+            params[gain] = rd.number(params[gain], f"{key}.params.{gain}", positive=True)
+    return ControllerSpec(kind, entry, params)
 
 
 def _read_noise(rd: _Reader, value: Any, key: str, default: NoiseSpec) -> NoiseSpec:
@@ -384,7 +406,9 @@ def _read_constraint(rd: _Reader, spec: Mapping[str, Any], key: str) -> tuple[fl
 
 def _read_trajectory(rd: _Reader, value: Any, key: str) -> dict[str, Any]:
     spec = dict(rd.mapping(value if value is not None else {"kind": "paper"}, key))
-    kind = rd.choice(spec.get("kind", "paper"), f"{key}.kind", TRAJECTORY_KINDS)
+    if spec.get("kind", "paper") not in TRAJECTORY_KINDS:
+        return spec  # a plugin's: robots.registry resolves and checks it at loading
+    kind = spec.get("kind", "paper")
     allowed = {"paper": {"kind"}, "constant": {"kind", "v", "w"},
                "sinusoid": {"kind", "v0", "a_v", "f_v", "phi_v", "w0", "a_w", "f_w", "phi_w"},
                "segments": {"kind", "segments"}}[kind]

@@ -217,8 +217,11 @@ def encode_control(msg: ControlMsg) -> bytes:
     return _pack({"kind": msg.kind, "tick": msg.tick})
 
 
-def encode_stats(robot: int, counters: dict[str, dict[str, int]], last_error: str) -> bytes:
-    return _pack({"robot": robot, "links": counters, "last_error": last_error})
+def encode_stats(robot: int, counters: dict[str, dict[str, int]], last_error: str, *,
+                 controller_errors: int = 0) -> bytes:
+    """`controller_errors`: ticks on which the robot's controller failed (robots.api)."""
+    return _pack({"robot": robot, "links": counters, "last_error": last_error,
+                  "controller_errors": controller_errors})
 
 
 def _unpack(topic: str, payload: bytes) -> dict[str, Any]:
@@ -315,6 +318,11 @@ def decode_stats(topic: str, payload: bytes) -> tuple[int, dict[str, dict[str, i
     if not isinstance(last_error, str):
         raise MessageError(topic, "last_error", f"expected a string, got {last_error!r}")
     return robot, links, last_error
+
+
+def decode_controller_errors(topic: str, payload: bytes) -> int:
+    """The `controller_errors` count of a stats message (0 from a sender without it)."""
+    return _int(topic, _unpack(topic, payload).get("controller_errors", 0), "controller_errors")
 
 
 def newest(items: tuple[Any, ...]) -> Any:

@@ -54,6 +54,7 @@ from fleet.wire.contract import (
     command_link,
     decode_can,
     decode_command,
+    decode_controller_errors,
     decode_stats,
     encode_can,
     encode_control,
@@ -111,6 +112,7 @@ class WorldNode:
         self.active: set[int] = set(self.robot_ids)  # robots in the lockstep barrier
         self.robot_stats: dict[int, dict[str, dict[str, int]]] = {}
         self.robot_errors: dict[int, str] = {}
+        self.controller_errors: dict[int, int] = {}
         self.running = False
         self.lost: list[str] = []  # unscheduled robot deaths
         self.tick = 0
@@ -161,6 +163,7 @@ class WorldNode:
         elif kind == "stats":
             try:
                 robot, links, last_error = decode_stats(key, payload)
+                self.controller_errors[robot] = decode_controller_errors(key, payload)
             except MessageError as exc:
                 log.warning("dropped invalid stats: %s", exc)
                 return
@@ -576,6 +579,8 @@ class WorldNode:
                 "wheels": {str(k): v for k, v in self.backend.wheel_report().items()},
             },
             "robot_errors": {str(k): v for k, v in self.robot_errors.items() if v},
+            # Ticks each robot's controller failed on (and commanded a stop: robots.api).
+            "controller_errors": {str(k): v for k, v in sorted(self.controller_errors.items())},
         }
 
 
@@ -584,9 +589,9 @@ def main(config: ScenarioConfig, *, run_id: str, out_dir: Path, options: Session
          startup_timeout: float = 60.0, handle_signals: bool = True,
          resume: bool = False) -> dict[str, Any]:
     """Run the world of one scenario to its end; returns the summary written."""
-    if backend is None:
-        from sim_world.backend import SimWorld
-        backend = SimWorld(config)
+    if backend is None:  # the scenario's `world`: sim_world, or a plugin's (robots.registry)
+        from robots.registry import world_factory
+        backend = world_factory(config.raw.get("world"))(config)
     node = WorldNode(config, backend, Keys(run_id), Path(out_dir), progress, resume)
     if handle_signals:
         node.inbox.stop_on_signals()

@@ -699,6 +699,10 @@ def write_figures(spec: SweepSpec, stats: Sequence[PointStats], fig_dir: Path) -
         paths.append(path)
     if len(spec.keys) == 2:
         paths.append(_heatmap(spec, stats, fig_dir / "heatmap.png", plt))
+    if len(spec.keys) == 3:  # one heatmap per value of the first key
+        from fleet.sweep_facets import facet_heatmaps
+
+        paths += facet_heatmaps(spec, stats, fig_dir, plt)
     return paths
 
 

@@ -27,6 +27,7 @@ from collections import deque
 from robots.api import ControlLaw, FollowerSpec
 from robots.control import create_paper_controller, formation_errors
 
+MEASURED = "measured"  # lookahead: the sensor link's delay, as measured
 HISTORY = 1000  # commands kept per robot: 10 s at 100 Hz, far past any horizon
 
 
@@ -86,35 +87,60 @@ def _prune(history: deque[tuple[float, float, float]], before: float) -> None:
 
 def create_predictive_controller(spec: FollowerSpec) -> ControlLaw:
     """The factory of `paper-predictive` (registered as a built-in)."""
-    lookahead = float(spec.params.get("lookahead", 0.0))
-    max_horizon = float(spec.params.get("max_horizon", 1.0))
-    if not (math.isfinite(lookahead) and lookahead >= 0.0):
-        raise ValueError(f"params.lookahead: must be >= 0 s, got {lookahead!r}")
-    if not (math.isfinite(max_horizon) and max_horizon > 0.0):
-        raise ValueError(f"params.max_horizon: must be > 0 s, got {max_horizon!r}")
+    lookahead_param = spec.params.get("lookahead", 0.0)
+    measured = lookahead_param == MEASURED
+    lookahead = 0.0 if measured else _seconds(lookahead_param, "lookahead", zero_ok=True)
+    max_horizon = _seconds(spec.params.get("max_horizon", 1.0), "max_horizon", zero_ok=False)
+    extrapolate = spec.params.get("extrapolate", True)
+    if not isinstance(extrapolate, bool):
+        raise ValueError(f"params.extrapolate: must be true or false, got {extrapolate!r}")
     paper = create_paper_controller(spec.a, spec.b, spec.d)
     own: deque[tuple[float, float, float]] = deque(maxlen=HISTORY)
     leader: deque[tuple[float, float, float]] = deque(maxlen=HISTORY)
+    state = {"lookahead": lookahead, "reading_t": -math.inf, "rate": 0.0}
 
     def law(l: float, psi: float, beta: float, v_i: float, w_i: float, t: float, *,
             reading_t: float, leader_t: float | None) -> tuple[float, float]:
-        if leader_t is not None and (not leader or leader_t > leader[-1][0]):
-            leader.append((leader_t, v_i, w_i))
-        start = max(reading_t, t + lookahead - max_horizon)
+        if measured and reading_t > state["reading_t"]:
+            # A reading's age when it first arrives is the sensor link's delay (the age
+            # a held reading gains after losses is not): taken as the command link's too.
+            state["lookahead"] = min(max(t - reading_t, 0.0), max_horizon)
+        state["reading_t"] = reading_t
+        ahead = state["lookahead"]
+        if leader_t is not None and (not leader or leader_t + ahead > leader[-1][0] + 1e-9):
+            if leader:
+                s0, v0, _ = leader[-1]
+                state["rate"] = (v_i - v0) / (leader_t + ahead - s0)
+            leader.append((leader_t + ahead, v_i, w_i))
+        now = t + ahead  # when this command takes effect
+        start = max(reading_t, now - max_horizon)
         _prune(own, start)
         _prune(leader, start)
         # A stale leader is assumed stopped, by the prediction as by v_i.
         known = leader if leader_t is not None else deque()
-        l_p, psi_p, beta_p = predict(l, psi, beta, start, t + lookahead, own, known)
+        l_p, psi_p, beta_p = predict(l, psi, beta, start, now, own, known)
         x_ij, y_ij = formation_errors(l_p, psi_p, spec.d)
-        v, w = paper(x_ij, y_ij, v_i, beta_p)
-        if not own or t + lookahead > own[-1][0]:
-            own.append((t + lookahead, v, w))
+        v_ff = v_i
+        if extrapolate and leader_t is not None:
+            v_ff = v_i + state["rate"] * (now - (leader_t + ahead))
+        v, w = paper(x_ij, y_ij, v_ff, beta_p)
+        if not own or now > own[-1][0] + 1e-9:
+            own.append((now, v, w))
         return v, w
 
     def reset() -> None:
         own.clear()
         leader.clear()
+        state.update(reading_t=-math.inf, rate=0.0)
 
     law.reset = reset  # type: ignore[attr-defined]
     return law
+
+
+def _seconds(value: object, name: str, *, zero_ok: bool) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or value < 0.0 or (value == 0.0 and not zero_ok):
+        rule = ">= 0" if zero_ok else "> 0"
+        extra = f" or {MEASURED!r}" if name == "lookahead" else ""
+        raise ValueError(f"params.{name}: must be a number of s {rule}{extra}, got {value!r}")
+    return float(value)

@@ -204,7 +204,7 @@ def test_compare_runs_an_entry_point_and_a_module_function_beside_paper(
     assert all(r["outcome"] == "completed" and r["controller_errors"] == "0"
                for r in rows.values())
     # The same law, whether built in, installed or imported: the same run, tick for tick.
-    assert rows["demo-paper"]["final_E"] == pytest.approx(float(rows["paper"]["final_E"]),
+    assert float(rows["demo-paper"]["final_E"]) == pytest.approx(float(rows["paper"]["final_E"]),
                                                           rel=1e-9)
     assert rows["faulty_controllers:make_paper"]["final_E"] == rows["paper"]["final_E"]
     assert float(rows["paper"]["final_E"]) < 0.05

@@ -73,9 +73,10 @@ def known_names(what: str = "controller") -> dict[str, str]:
 def _listing(what: str) -> str:
     names = known_names(what)
     plugins = [n for n, src in names.items() if src != "built-in"]
-    return (f"built-in: {', '.join(n for n in names if names[n] == 'built-in')}; entry points "
-            f"in {GROUPS[what]}: {', '.join(plugins) if plugins else 'none installed'}; or "
-            f"kind: {PYTHON} with entry: 'module:function'")
+    return (f"must be one of {', '.join(n for n in names if names[n] == 'built-in')} "
+            f"(built-in), an entry point in {GROUPS[what]} "
+            f"({', '.join(plugins) if plugins else 'none installed'}), or kind: {PYTHON} with "
+            "entry: 'module:function'")
 
 
 def load_entry(entry: Any, key: str) -> Callable[..., Any]:
@@ -120,7 +121,7 @@ def _resolve(what: str, kind: Any, entry: Any, key: str,
         return None
     eps = _entry_points(what)
     if kind not in eps:
-        raise PluginError(f"{key}.kind", f"unknown {what} {kind!r}; {_listing(what)}")
+        raise PluginError(f"{key}.kind", f"unknown {what} {kind!r}: {_listing(what)}")
     try:
         factory = eps[kind].load()
     except Exception as exc:  # the plugin's own import

@@ -91,7 +91,7 @@ def test_builtins_are_registered_and_an_unknown_name_lists_what_exists() -> None
         make_law(ControllerSpec("pid"), SPEC)
     assert err.value.key == "controller.kind"
     assert "unknown controller 'pid'" in err.value.rule
-    assert "paper, sign, linear, l-psi, paper-predictive" in err.value.rule
+    assert "must be one of paper, sign, linear, l-psi, paper-predictive" in err.value.rule
     assert "column_fleet.controllers" in err.value.rule
 
 

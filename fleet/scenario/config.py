@@ -406,8 +406,14 @@ def _read_constraint(rd: _Reader, spec: Mapping[str, Any], key: str) -> tuple[fl
 
 def _read_trajectory(rd: _Reader, value: Any, key: str) -> dict[str, Any]:
     spec = dict(rd.mapping(value if value is not None else {"kind": "paper"}, key))
-    if spec.get("kind", "paper") not in TRAJECTORY_KINDS:
-        return spec  # a plugin's: robots.registry resolves and checks it at loading
+    if spec.get("kind", "paper") not in TRAJECTORY_KINDS:  # a plugin's, from the registry
+        from robots.registry import PluginError, make_trajectory
+
+        try:
+            make_trajectory(spec, key)
+        except PluginError as exc:
+            raise rd.fail(exc.key, exc.rule) from exc
+        return spec
     kind = spec.get("kind", "paper")
     allowed = {"paper": {"kind"}, "constant": {"kind", "v", "w"},
                "sinusoid": {"kind", "v0", "a_v", "f_v", "phi_v", "w0", "a_w", "f_w", "phi_w"},

@@ -140,6 +140,7 @@ def _print_result(out_dir: Path, summary: dict[str, Any] | None, figures: list[P
 
 def cmd_world(args: argparse.Namespace) -> int:
     from fleet.world import shell as world_node
+    from fleet.worlds import create_backend
 
     _die_with_parent()
     config, _ = _load(args)
@@ -147,6 +148,7 @@ def cmd_world(args: argparse.Namespace) -> int:
                             _session_options(args, config, config.zenoh.world_config))
     summary = world_node.main(
         config, run_id=args.run_id, out_dir=Path(args.out), options=options,
+        backend=create_backend(config),
         progress=sys.stdout if args.progress else None, startup_timeout=args.startup_timeout,
         resume=args.resume)
     if summary["outcome"] == "completed":

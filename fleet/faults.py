@@ -700,3 +700,59 @@ def fault_event(t: float, kind: str, target: str, **params: Any) -> dict[str, An
     """
     plain = {k: v.item() if isinstance(v, np.generic) else v for k, v in params.items()}
     return {"t": float(t), "kind": kind, "target": target, "params": plain}
+
+
+# --- the process-fault schedule ------------------------------------------------------------
+
+# Scheduled instants compare on the tick grid, not bit for bit.
+EPS_T = 1e-9
+
+
+class ProcessSchedule:
+    """When each scheduled process fault falls: the one reading of `faults.processes`.
+
+    The world, the robots and the launcher each carry out their part (a robot kills itself
+    at its tick so that the kill falls on the same simulated instant in every run; the world
+    kills itself, asks the launcher for restarts, and resumes); all of them ask this object
+    when, so that the schedule has one meaning.
+    """
+
+    def __init__(self, processes: Sequence[ProcessFault], dt: float) -> None:
+        self.dt = dt
+        self.robot_faults = [f for f in processes if f.robot_id is not None]
+        self.world_faults = [f for f in processes if f.target == "world"]
+        self._restarts_requested: set[tuple[int, float]] = set()
+
+    def robot_down(self, robot: int, t: float) -> bool:
+        """Whether `robot` is scheduled to be dead at t (killed and not yet restarted)."""
+        return any(f.robot_id == robot and f.kill_at - EPS_T <= t < f.down_until - EPS_T
+                   for f in self.robot_faults)
+
+    def world_kill_at(self, t: float) -> ProcessFault | None:
+        """The world fault whose kill falls on the tick starting at t, if any."""
+        for fault in self.world_faults:
+            if fault.kill_at - EPS_T <= t < fault.kill_at + self.dt - EPS_T:
+                return fault
+        return None
+
+    def world_restarts(self) -> list[ProcessFault]:
+        """The world faults that restart the world, in the order they fall."""
+        return sorted((f for f in self.world_faults if f.restart_at is not None),
+                      key=lambda f: f.kill_at)
+
+    def restarts_due(self, t: float) -> list[int]:
+        """Robots whose restart falls at or before t and was not asked for yet (each once)."""
+        due = []
+        for fault in self.robot_faults:
+            key = (fault.robot_id, fault.down_until)
+            if fault.restart_at is None or key in self._restarts_requested \
+                    or t < fault.restart_at - EPS_T:
+                continue
+            self._restarts_requested.add(key)
+            due.append(fault.robot_id)
+        return [r for r in due if r is not None]
+
+    @staticmethod
+    def process_names(processes: Sequence[ProcessFault]) -> set[str]:
+        """The launcher's names of the processes a schedule kills ("world", "robot-2")."""
+        return {"world" if f.target == "world" else f"robot-{f.robot_id}" for f in processes}

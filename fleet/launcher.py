@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from fleet.faults import ProcessSchedule
 from fleet.node.session import free_loopback_port
 from fleet.scenario.config import AUTO_ROUTER_ABOVE, ScenarioConfig
 
@@ -155,11 +156,9 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     (out_dir / "run.json").write_text(json.dumps(
         {"run_id": run_id, "endpoint": endpoint, "through_router": through_router,
          "config": config_path, "started": time.time()}, indent=2))
-    scheduled = {("world" if f.target == "world" else f"robot-{f.robot_id}")
-                 for f in config.faults.processes}
-    world_restarts = sorted((f for f in config.faults.processes
-                             if f.target == "world" and f.restart_at is not None),
-                            key=lambda f: f.kill_at)
+    schedule = ProcessSchedule(config.faults.processes, config.dt)
+    scheduled = schedule.process_names(config.faults.processes)
+    world_restarts = schedule.world_restarts()
     interrupted = False
     world_exit: int | None = None
 

@@ -14,6 +14,10 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+# The constraint (3) and its wheel form (1) are defined once, below every layer that uses them.
+from fleet.scenario.constraints import ellipse_value as ellipse_value
+from fleet.scenario.constraints import wheel_constraint as wheel_constraint
+
 Controller = Callable[[float, float, float, float], tuple[float, float]]
 
 # Relative tolerance for Remark 3's equality case: constraints written as sqrt(2) in one
@@ -38,11 +42,6 @@ def saturation_lambda(x: float) -> float:
 def formation_errors(l_ij: float, psi_ij: float, d_j: float) -> tuple[float, float]:
     """Eqs. (9)-(10): (x_ij, y_ij) = (l cos psi - d_j, l sin psi)."""
     return l_ij * math.cos(psi_ij) - d_j, l_ij * math.sin(psi_ij)
-
-
-def ellipse_value(v: float, w: float, a: float, b: float) -> float:
-    """Left-hand side of the input constraint (3): v^2/a^2 + w^2/b^2 (<= 1 is admissible)."""
-    return (v / a) ** 2 + (w / b) ** 2
 
 
 def feedforward(v_i: float, beta_ij: float, d_j: float) -> tuple[float, float]:
@@ -158,15 +157,6 @@ def theorem1_feasibility(a_i: float, a_j: float, b_j: float, d_j: float) -> Feas
             f"a_i = a_j = d_j b_j = {bound:g}: Remark 3 excludes a_j = d_j b_j",
         )
     return Feasibility(False, margin, bound, False, f"a_i={a_i:g} > min{{a_j, d_j b_j}}={bound:g}")
-
-
-def wheel_constraint(wheel_speed_limit: float, track: float) -> tuple[float, float]:
-    """Eq. (1): the inscribed ellipse of a differential drive, a = V/sqrt(2), b = sqrt(2) V / L."""
-    if not (wheel_speed_limit > 0.0 and track > 0.0):
-        raise ValueError(
-            f"wheel constraint: V and L must be > 0, got V={wheel_speed_limit!r}, L={track!r}"
-        )
-    return wheel_speed_limit / math.sqrt(2.0), math.sqrt(2.0) * wheel_speed_limit / track
 
 
 # --- baseline: the separation-bearing (l-psi) controller of ref. [10] ----------------------

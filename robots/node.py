@@ -28,6 +28,7 @@ from collections.abc import Callable
 
 import zenoh
 
+from fleet.faults import ProcessSchedule
 from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters, OutLink
 from fleet.node.session import SessionOptions, make_config
@@ -82,8 +83,7 @@ class RobotNode:
             c = self.spec.controller
             self.controller = create_controller(c.kind, self.spec.a, self.spec.b,
                                                 self.spec.d, c.k1, c.k2)  # type: ignore[arg-type]
-        self.kill_windows = [(f.kill_at, f.down_until) for f in config.faults.processes
-                             if f.robot_id == robot_id]
+        self.schedule = ProcessSchedule(config.faults.processes, config.dt)
         self.inbox = Inbox()
         self.counters = LinkCounters()
         self.sensor_buffer: dict[int, SensorMsg] = {}
@@ -185,11 +185,10 @@ class RobotNode:
     def _maybe_die(self, t: float) -> None:
         """A scheduled process fault: this robot SIGKILLs itself at its tick, so the kill
         falls on the same simulated instant in every run."""
-        for kill_at, down_until in self.kill_windows:
-            if kill_at - 1e-9 <= t < down_until - 1e-9:
-                log.warning("robot %d: scheduled kill at t=%.3f s", self.id, t)
-                logging.shutdown()
-                os.kill(os.getpid(), signal.SIGKILL)
+        if self.schedule.robot_down(self.id, t):
+            log.warning("robot %d: scheduled kill at t=%.3f s", self.id, t)
+            logging.shutdown()
+            os.kill(os.getpid(), signal.SIGKILL)
 
     # --- inbox ---------------------------------------------------------------------------
 

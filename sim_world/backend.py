@@ -12,8 +12,9 @@ from fleet.faults import rng_for
 from fleet.scenario.config import RobotSpec, ScenarioConfig
 from fleet.wire.can_codec import rad_s_to_rev_s
 from fleet.wire.contract import Reading
-from fleet.world.backend import WorldBackend
+from fleet.world.backend import WorldBackend, WorldKind
 from sim_world.kinematics import (
+    formation_errors_truth,
     noisy_measurements,
     relative_measurements,
     saturate_to_ellipse,
@@ -40,6 +41,8 @@ class SimWorld(WorldBackend):
         self.saturation_counts = np.zeros(len(robots), dtype=int)
         self.t = 0.0
         self.drives = {r.id: _drive(r, config) for r in robots} if config.can.enabled else {}
+        self.kind = WorldKind("kinematic", can_wheels=bool(self.drives), ground_truth=True)
+        self._d = np.array([r.d for r in robots[1:]])
 
     def sense(self, tick: int, t: float) -> dict[int, Reading | None]:
         self.t = t
@@ -57,6 +60,7 @@ class SimWorld(WorldBackend):
 
     def actuate(self, commands: Mapping[int, tuple[float, float]], dt: float
                 ) -> dict[int, tuple[float, float]]:
+        self.check_commands(commands)
         if self.drives:
             # The wheels' limit V is the physical one: the drivers saturate, not the ellipse.
             body = [self.drives[r].advance(self.t, dt) for r in self.robot_ids]
@@ -86,6 +90,9 @@ class SimWorld(WorldBackend):
 
     def truth(self) -> np.ndarray:
         return self.poses.copy()
+
+    def formation_errors(self) -> tuple[np.ndarray, np.ndarray]:
+        return formation_errors_truth(self.poses, self.leaders, self.followers, self._d)
 
     def saturations(self) -> dict[int, int]:
         if self.drives:

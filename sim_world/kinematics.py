@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from fleet.scenario.constraints import ellipse_value
+
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     """Wrap to [-pi, pi)."""
@@ -72,11 +74,6 @@ def noisy_measurements(
     return l_ij, wrap_angle(true[1] + draws[:, 1]), wrap_angle(true[2] + draws[:, 2])
 
 
-def ellipse_values(v: np.ndarray, w: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """v^2/a^2 + w^2/b^2 per robot, the left-hand side of (3)."""
-    return (v / a) ** 2 + (w / b) ** 2
-
-
 def saturate_to_ellipse(
     v: np.ndarray, w: np.ndarray, a: np.ndarray, b: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -84,7 +81,7 @@ def saturate_to_ellipse(
 
     Returns (v, w, saturated) where `saturated` marks the robots whose command was cut.
     """
-    value = ellipse_values(v, w, a, b)
+    value = ellipse_value(v, w, a, b)
     saturated = value > 1.0
     scale = np.where(saturated, 1.0 / np.sqrt(np.maximum(value, 1.0)), 1.0)
     return v * scale, w * scale, saturated

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import can
@@ -17,11 +18,23 @@ import numpy as np
 from fleet.wire.contract import Reading
 
 
+@dataclass(frozen=True)
+class WorldKind:
+    """What a world is, said in one place: the shell and the summary read it from here."""
+
+    name: str  # "kinematic", "physics", "hardware", ...
+    can_wheels: bool  # robots drive it by CAN frames to motor drivers, not by (v, w)
+    ground_truth: bool  # it knows the true poses (a simulator does, hardware does not)
+
+
 class WorldBackend(ABC):
     """A world: it produces each follower's reading and takes each robot's command."""
 
     #: Robot ids 1..N in column order.
     robot_ids: tuple[int, ...]
+    #: What this world is; set by each backend (an instance attribute where it depends on
+    #: the scenario, e.g. CAN wheels on or off).
+    kind: WorldKind
 
     @abstractmethod
     def sense(self, tick: int, t: float) -> Mapping[int, Reading | None]:
@@ -30,19 +43,32 @@ class WorldBackend(ABC):
     @abstractmethod
     def actuate(self, commands: Mapping[int, tuple[float, float]], dt: float
                 ) -> Mapping[int, tuple[float, float]]:
-        """Apply each robot's (v, w) for one step of dt seconds; return what was applied
-        (after the robot's physical limits)."""
+        """Step dt seconds; return each robot's applied (v, w) after its physical limits.
+
+        `commands` holds a (v, w) for every robot that is driven by velocity commands and for
+        no other: with `kind.can_wheels` it is empty, the wheels move by what the drivers took
+        through `deliver_frames`, and a backend given a command anyway refuses it
+        (`check_commands`), so that no argument is ever silently ignored."""
 
     def truth(self) -> np.ndarray | None:
         """Ground-truth poses (N, 3) if the world knows them (a simulator does)."""
         return None
 
+    def formation_errors(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Ground-truth (x_ij, y_ij) of each follower, if the world knows them."""
+        return None
+
+    def check_commands(self, commands: Mapping[int, tuple[float, float]]) -> None:
+        """Refuse (v, w) commands where this world takes none (CAN wheels)."""
+        if self.kind.can_wheels and commands:
+            raise ValueError(f"{type(self).__name__} drives its wheels by CAN frames; "
+                             f"got (v, w) commands for robots {sorted(commands)}")
+
     def deliver_frames(self, robot: int, frames: list[can.Message], now: float
                        ) -> list[str | None]:
         """CAN frames for a robot's motor drivers; per frame None (taken) or why refused.
 
-        A world with CAN wheels overrides this and `driver_frames`; its `actuate` then moves
-        those robots by what their drivers apply, not by the (v, w) it is given.
+        A world with CAN wheels (`kind.can_wheels`) overrides this and `driver_frames`.
         """
         raise NotImplementedError(f"{type(self).__name__} has no CAN motor drivers")
 

@@ -24,7 +24,7 @@ import can
 from fleet.scenario.config import ScenarioConfig
 from fleet.wire.can_codec import CMD_GET_ENCODER_ESTIMATES, CMD_HEARTBEAT, split_id
 from fleet.wire.contract import Reading
-from fleet.world.backend import WorldBackend
+from fleet.world.backend import WorldBackend, WorldKind
 
 
 class ReadingSource(ABC):
@@ -84,6 +84,7 @@ class GatewayWorld(WorldBackend):
     def __init__(self, config: ScenarioConfig, source: ReadingSource,
                  bus: can.BusABC | None = None) -> None:
         self.robot_ids = tuple(r.id for r in config.robots)
+        self.kind = WorldKind("hardware", can_wheels=config.can.enabled, ground_truth=False)
         self.source = source
         self.bus = bus
         self.node_owner = {node: r.id for r in config.robots for node in r.can_nodes}
@@ -102,6 +103,7 @@ class GatewayWorld(WorldBackend):
     def actuate(self, commands: Mapping[int, tuple[float, float]], dt: float
                 ) -> dict[int, tuple[float, float]]:
         # Without CAN a gateway has no wheels to drive: what it can do is say what it got.
+        self.check_commands(commands)
         return dict(commands)
 
     def deliver_frames(self, robot: int, frames: list[can.Message], now: float

@@ -1,0 +1,106 @@
+"""The robots' answers to the open tick: validated and counted in Zenoh's callback thread,
+so that the world's main thread is woken once per tick, when the barrier is complete."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable, Set
+
+import zenoh
+
+from fleet.node.inbox import Inbox
+from fleet.node.links import LinkCounters
+from fleet.wire.contract import (
+    CanMsg,
+    CommandMsg,
+    Keys,
+    MessageError,
+    can_tx_link,
+    command_link,
+    decode_can,
+    decode_command,
+)
+from fleet.world.summary import WorldStats
+
+log = logging.getLogger("fleet.world")
+
+Answer = CommandMsg | CanMsg
+
+
+class Answers:
+    """`lock` guards everything Zenoh's thread touches, the shell's `active` set included."""
+
+    def __init__(self, keys: Keys, robot_ids: tuple[int, ...], realtime: bool,
+                 counters: LinkCounters, stats: WorldStats, inbox: Inbox,
+                 active: Set[int]) -> None:
+        self.keys, self.robot_ids, self.realtime = keys, robot_ids, realtime
+        self.counters, self.stats, self.inbox, self.active = counters, stats, inbox, active
+        self.lock = threading.Lock()
+        self.tick = 0
+        self.running = False
+        # The answers to the open tick (None between ticks).
+        self.pending: dict[int, Answer] | None = None
+        self.frames_in: dict[int, list[CanMsg]] = {}  # CAN envelopes for the next step
+
+    def callback(self, kind: str) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            with self.lock:
+                self.handle(kind, str(sample.key_expr), sample.payload.to_bytes())
+                if self.pending is not None and self.pending.keys() >= self.active:
+                    self.inbox.put("barrier")
+        return on_sample
+
+    def complete(self) -> bool:
+        """Whether every robot in the barrier answered the open tick (call under `lock`)."""
+        return self.pending is not None and self.pending.keys() >= self.active
+
+    def missing(self) -> list[int]:
+        with self.lock:
+            return sorted(self.active - (self.pending or {}).keys())
+
+    def open(self, k: int) -> None:
+        with self.lock:
+            self.tick = k
+            self.pending = {}
+
+    def close(self) -> dict[int, Answer]:
+        """The answers of the tick; what arrives from now on is late."""
+        with self.lock:
+            pending, self.pending = self.pending or {}, None
+            return pending
+
+    def take_frames(self) -> dict[int, list[CanMsg]]:
+        with self.lock:
+            frames, self.frames_in = self.frames_in, {}
+            return frames
+
+    def handle(self, kind: str, key: str, payload: bytes) -> None:
+        """A robot's answer to a tick: (v, w) commands, or CAN frames for its drivers."""
+        robot = 0  # a key without a robot id is counted on link cmd/0
+        link_of = can_tx_link if kind == "can" else command_link
+        try:
+            robot = self.keys.robot_of(key)
+            if robot not in self.robot_ids:
+                raise MessageError(key, "key", f"robot {robot} is not in this run")
+            msg: Answer = (decode_can if kind == "can" else decode_command)(key, payload)
+        except MessageError as exc:
+            self.counters.add(link_of(robot), "invalid")
+            self.stats.last_error[robot] = str(exc)
+            log.warning("dropped invalid command: %s", exc)
+            return
+        link = link_of(robot)
+        self.counters.add(link, "received",
+                          len(msg.frames if isinstance(msg, CanMsg) else msg.commands))
+        self.stats.last_command_tick[robot] = msg.tick
+        if isinstance(msg, CanMsg) and msg.tick <= self.tick and self.running:
+            # A bus has no ticks: every frame reaches the drivers, even a late one.
+            self.frames_in.setdefault(robot, []).append(msg)
+        if self.pending is None or msg.tick < self.tick:
+            self.counters.add(link, "late")
+            self.stats.bump(self.stats.late_commands, robot)
+        elif msg.tick == self.tick or self.realtime:
+            self.pending[robot] = msg
+        else:
+            self.counters.add(link, "invalid")
+            self.stats.last_error[robot] = f"{key}: answer to future tick {msg.tick}"

@@ -12,6 +12,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "configs" / "paper.yaml"
+PAPER_CAN = ROOT / "configs" / "paper_can.yaml"
 
 
 def fleet_cmd(*args: str) -> list[str]:

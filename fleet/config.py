@@ -19,6 +19,7 @@ from typing import Any
 import yaml
 
 from fleet.faults import FaultPlan
+from fleet.world_spec import WorldSpec, WorldSpecError, read_world
 from robots.control import CONTROLLERS, Feasibility, theorem1_feasibility, wheel_constraint
 from robots.trajectory import TRAJECTORY_KINDS, create_trajectory
 
@@ -174,6 +175,7 @@ class ScenarioConfig:
     faults: FaultPlan
     can: CanSpec
     raw: dict[str, Any] = field(repr=False)
+    world: WorldSpec = field(default_factory=WorldSpec)  # fleet/world_spec.py
 
     @property
     def n_ticks(self) -> int:
@@ -204,6 +206,7 @@ class ScenarioConfig:
                        "max_leader_age": self.safety.max_leader_age},
             "faults": copy.deepcopy(self.raw.get("faults") or {}),
             "can": dict(vars(self.can)),
+            "world": self.world.to_mapping(),
             "robots": [_robot_mapping(r) for r in self.robots],
         }
 
@@ -282,7 +285,7 @@ class _Reader:
 ROBOT_KEYS = {"id", "pose", "a", "b", "wheels", "d", "noise", "controller", "trajectory", "can",
               "zenoh_config"}
 TOP_KEYS = {"name", "seed", "clock", "dt", "duration", "tick_timeout", "controller", "robots",
-            "zenoh", "allow_infeasible", "noise", "safety", "faults", "can"}
+            "zenoh", "allow_infeasible", "noise", "safety", "faults", "can", "world"}
 
 
 def _read_controller(rd: _Reader, value: Any, key: str, default: ControllerSpec) -> ControllerSpec:
@@ -558,7 +561,15 @@ def parse_config(raw: Any, source: str = "<config>", *,
         faults=_read_faults(rd, top.get("faults"), len(robots)),
         can=_read_can(rd, top.get("can"), robots),
         raw=copy.deepcopy(dict(top)),
+        world=_read_world(rd, top.get("world")),
     )
+
+
+def _read_world(rd: _Reader, value: Any) -> WorldSpec:
+    try:
+        return read_world(value)
+    except WorldSpecError as exc:
+        raise rd.fail(exc.key, exc.rule) from exc
 
 
 def load_config(path: str | Path, overrides: Mapping[str, Any] | None = None, *,

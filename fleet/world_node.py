@@ -585,8 +585,8 @@ def main(config: ScenarioConfig, *, run_id: str, out_dir: Path, options: Session
          resume: bool = False) -> dict[str, Any]:
     """Run the world of one scenario to its end; returns the summary written."""
     if backend is None:
-        from sim_world.backend import SimWorld
-        backend = SimWorld(config)
+        from sim_world.worlds import create_world
+        backend = create_world(config)
     node = WorldNode(config, backend, Keys(run_id), Path(out_dir), progress, resume)
     if handle_signals:
         node.inbox.stop_on_signals()

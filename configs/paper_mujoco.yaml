@@ -13,7 +13,8 @@ world:
   wheel_mass: 0.3       # kg each, solid disc of radius r
   friction: 1.0         # rubber on a hard floor; ball casters frictionless
   torque_limit: 1.5     # N m per wheel
-  vel_gain: 0.3         # N m per rad/s: the drives' proportional velocity loop
+  vel_gain: 0.3         # N m per rad/s: the drives' PI velocity loop ...
+  vel_integrator_gain: 0.6  # N m per rad: ... its integral term (ODrive's default ratio 2 /s)
 robots:
   - id: 1
     pose: [0.0, 0.0, pi/2]

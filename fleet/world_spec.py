@@ -31,8 +31,9 @@ class MujocoSpec:
     """Physical parameters of every robot in the MuJoCo world (SI units).
 
     Defaults describe a small indoor differential drive: a 5 kg chassis, 0.3 kg wheels,
-    rubber on a hard floor, hub motors limited to 1.5 N m with an ODrive-like proportional
-    velocity loop (vel_gain in N m per rad/s), stepped `substeps` times per control tick.
+    rubber on a hard floor, hub motors limited to 1.5 N m with an ODrive-like PI velocity
+    loop (vel_gain in N m per rad/s; vel_integrator_gain in N m per rad, at ODrive's default
+    ratio of 2 /s), stepped `substeps` times per control tick.
     """
 
     substeps: int = 10  # physics steps per tick: timestep = dt / substeps
@@ -45,6 +46,7 @@ class MujocoSpec:
     caster_friction: float = 0.0  # the casters' sliding friction (0: ideal ball casters)
     torque_limit: float = 1.5  # N m at each wheel
     vel_gain: float = 0.3  # N m per rad/s of wheel-speed error
+    vel_integrator_gain: float = 0.6  # N m per rad of integrated error (0: a P loop)
     settle_time: float = 0.2  # s of physics before t = 0, to let the contacts settle
 
 
@@ -104,7 +106,7 @@ def read_world(value: Any) -> WorldSpec:
     if not isinstance(size, (list, tuple)) or len(size) != 2:
         raise WorldSpecError("world.chassis_size", f"must be [length, height] in m, got {size!r}")
     positive = ("chassis_mass", "wheel_mass", "wheel_width", "torque_limit", "vel_gain")
-    non_negative = ("friction", "caster_friction", "settle_time")
+    non_negative = ("friction", "caster_friction", "settle_time", "vel_integrator_gain")
     numbers = {k: _number(value.get(k, getattr(defaults, k)), f"world.{k}", positive=True)
                for k in positive}
     numbers |= {k: _number(value.get(k, getattr(defaults, k)), f"world.{k}", non_negative=True)

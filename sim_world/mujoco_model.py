@@ -2,10 +2,11 @@
 
 Each robot is a free-floating chassis whose frame sits at the midpoint of its wheel axle (the
 point the unicycle model (2) moves), with two hinged wheels of radius r at +-L/2 on its y
-axis, a ball caster at each end (frictionless unless configured) and a motor per wheel. The
-velocity loop that drives the motors is a MuJoCo `general` actuator, force = kv (u - qdot),
-clipped at the torque limit: the ODrive's proportional velocity controller, evaluated
-implicitly by the integrator at every physics step.
+axis, a ball caster at each end (frictionless unless configured) and a motor per wheel.
+The ODrive's PI velocity loop is two MuJoCo `general` actuators on each wheel joint, both fed
+the set-point u: kv (u - qdot), and ki (a - q) with a = integral of u (an integrator
+actuator), which is ki times the integral of (u - qdot). The joint clamps their sum at the
+torque limit; the integrator evaluates them at every physics step.
 
 Pure text generation: no MuJoCo import, so the model can be read and tested on its own.
 """
@@ -70,7 +71,8 @@ def _robot_xml(body: RobotBody, spec: MujocoSpec) -> str:
     for side, sign in (("left", 1.0), ("right", -1.0)):
         wheels.append(
             f'      <body name="r{n}_{side}" pos="{_f(0, sign * half_track, 0)}">\n'
-            f'        <joint name="r{n}_{side}" type="hinge" axis="0 1 0" damping="0.001"/>\n'
+            f'        <joint name="r{n}_{side}" type="hinge" axis="0 1 0" damping="0.001" '
+            f'actuatorfrcrange="{_f(-spec.torque_limit, spec.torque_limit)}"/>\n'
             f'        <geom type="cylinder" size="{_f(r, spec.wheel_width / 2)}" '
             f'zaxis="0 1 0" mass="{spec.wheel_mass!r}" friction="{_f(spec.friction)} 0.005 '
             f'0.0001" condim="3"/>\n'
@@ -95,11 +97,20 @@ def build_mjcf(bodies: list[RobotBody], spec: MujocoSpec, dt: float) -> str:
     """The whole world, physics timestep dt / substeps."""
     timestep = dt / spec.substeps
     robots = "\n".join(_robot_xml(b, spec) for b in bodies)
-    actuators = "\n".join(
-        f'    <general name="r{b.id}_{side}" joint="r{b.id}_{side}" '
-        f'gaintype="fixed" biastype="affine" gainprm="{spec.vel_gain!r}" biasprm="0 0 {-spec.vel_gain!r}" '
-        f'forcelimited="true" forcerange="{_f(-spec.torque_limit, spec.torque_limit)}"/>'
-        for b in bodies for side in ("left", "right"))
+    actuators: list[str] = []
+    for b in bodies:
+        for side in ("left", "right"):
+            joint = f"r{b.id}_{side}"
+            actuators.append(
+                f'    <general name="{joint}" joint="{joint}" gaintype="fixed" '
+                f'biastype="affine" gainprm="{spec.vel_gain!r}" '
+                f'biasprm="0 0 {-spec.vel_gain!r}"/>')
+            if spec.vel_integrator_gain > 0:
+                actuators.append(
+                    f'    <general name="{joint}_i" joint="{joint}" dyntype="integrator" '
+                    f'gaintype="fixed" biastype="affine" '
+                    f'gainprm="{spec.vel_integrator_gain!r}" '
+                    f'biasprm="0 {-spec.vel_integrator_gain!r} 0"/>')
     return f"""<mujoco model="column-fleet">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{timestep!r}" integrator="implicitfast"/>
@@ -109,7 +120,7 @@ def build_mjcf(bodies: list[RobotBody], spec: MujocoSpec, dt: float) -> str:
 {robots}
   </worldbody>
   <actuator>
-{actuators}
+{chr(10).join(actuators)}
   </actuator>
 </mujoco>
 """

@@ -30,8 +30,8 @@ from fleet.world_api import WorldBackend
 from fleet.world_spec import MujocoSpec
 from sim_world.backend import _drive
 from sim_world.kinematics import noisy_measurements, relative_measurements, wrap_angle
-from sim_world.mujoco_model import RobotBody, build_mjcf, yaw_quat
 from sim_world.motor_driver import DifferentialDrive
+from sim_world.mujoco_model import RobotBody, build_mjcf, yaw_quat
 
 TWO_PI = 2.0 * math.pi
 DEFAULT_WHEEL_RADIUS = 0.1  # m, as WheelSpec's default
@@ -74,6 +74,10 @@ class MujocoWorld(WorldBackend):
         act = mujoco.mjtObj.mjOBJ_ACTUATOR
         self._act = np.array([[mujoco.mj_name2id(m, act, f"r{r}_{s}") for s in ("left", "right")]
                               for r in self.robot_ids])
+        # The integral halves of the PI loops (none when vel_integrator_gain is 0).
+        self._act_i = np.array([[mujoco.mj_name2id(m, act, f"r{r}_{s}_i")
+                                 for s in ("left", "right")] for r in self.robot_ids])
+        self._integral = m.actuator_actadr[self._act_i] if spec.vel_integrator_gain else None
         self.radius = np.array([b.r for b in self.bodies])
         self.track = np.array([b.L for b in self.bodies])
         self.limit = np.array([b.V / b.r for b in self.bodies])  # rad/s at each wheel
@@ -106,15 +110,41 @@ class MujocoWorld(WorldBackend):
         self._place(np.array([b.pose for b in self.bodies], dtype=float))
 
     def _place(self, poses: np.ndarray) -> None:
-        """Robots at (x, y, theta) at rest, keeping the settled height; wheels at rest."""
+        """Robots at (x, y, theta) at rest, keeping the settled height and tilt."""
         qpos = self.data.qpos
+        turn = wrap_angle(poses[:, 2] - self._read_poses()[:, 2])
         qpos[self._pos[:, 0]] = poses[:, 0]
         qpos[self._pos[:, 1]] = poses[:, 1]
-        for n, theta in enumerate(poses[:, 2]):
-            qpos[self._quat[n]] = yaw_quat(float(theta))
+        for n, dtheta in enumerate(turn):
+            # A turn about the vertical keeps the settled pitch and roll on the casters.
+            quat = np.empty(4)
+            mujoco.mju_mulQuat(quat, np.array(yaw_quat(float(dtheta))), qpos[self._quat[n]])
+            qpos[self._quat[n]] = quat
         self.data.qvel[:] = 0.0
         self.data.qacc_warmstart[:] = 0.0
+        self._reset_integrals(np.ones(self._wheel_q.shape, dtype=bool))
         mujoco.mj_forward(self.model, self.data)
+
+    def _reset_integrals(self, which: np.ndarray) -> None:
+        """Zero the integral term of the wheels picked: its state a follows the joint q."""
+        if self._integral is not None:
+            self.data.act[self._integral[which]] = self.data.qpos[self._wheel_q[which]]
+
+    def _integral_error(self) -> np.ndarray:
+        """Per wheel: the integral term's state less the joint, the integrated speed error."""
+        assert self._integral is not None
+        return self.data.act[self._integral] - self.data.qpos[self._wheel_q]
+
+    def _hold_saturated_integrals(self, before: np.ndarray) -> None:
+        """Anti-windup by conditional integration, per tick: a wheel whose loop ends the tick
+        at its torque limit keeps the integrated error it had (ODrive stops integrating when
+        the torque saturates), so a spin-up does not overshoot by the error it stored."""
+        qfrc = self.data.qfrc_actuator[self._wheel_dof]
+        saturated = np.abs(qfrc) >= self.spec.torque_limit * (1.0 - 1e-9)
+        if saturated.any():
+            assert self._integral is not None
+            self.data.act[self._integral[saturated]] = (
+                self.data.qpos[self._wheel_q[saturated]] + before[saturated])
 
     def _read_poses(self) -> np.ndarray:
         qpos = self.data.qpos
@@ -169,9 +199,14 @@ class MujocoWorld(WorldBackend):
 
     def _enable_loops(self) -> None:
         """A driver out of closed loop puts no torque on its wheel: it coasts."""
-        gain = self.spec.vel_gain * self._closed.astype(float)
-        self.model.actuator_gainprm[self._act, 0] = gain
-        self.model.actuator_biasprm[self._act, 2] = -gain
+        closed = self._closed.astype(float)
+        self.model.actuator_gainprm[self._act, 0] = self.spec.vel_gain * closed
+        self.model.actuator_biasprm[self._act, 2] = -self.spec.vel_gain * closed
+        if self._integral is not None:
+            ki = self.spec.vel_integrator_gain * closed
+            self.model.actuator_gainprm[self._act_i, 0] = ki
+            self.model.actuator_biasprm[self._act_i, 1] = -ki
+            self._reset_integrals(~self._closed)
 
     def actuate(self, commands: Mapping[int, tuple[float, float]], dt: float
                 ) -> dict[int, tuple[float, float]]:
@@ -181,9 +216,14 @@ class MujocoWorld(WorldBackend):
         else:
             setpoints = self._setpoints_from_commands(commands)
         self.data.ctrl[self._act] = setpoints
+        if self._integral is not None:
+            self.data.ctrl[self._act_i] = setpoints
+            stored = self._integral_error()
         before = self.data.qpos[self._wheel_q].copy()
         previous = self.poses
         mujoco.mj_step(self.model, self.data, nstep=self.spec.substeps)
+        if self._integral is not None:
+            self._hold_saturated_integrals(stored)
         # What the wheels achieved over the tick: their mean speed, as encoders would say.
         omega = (self.data.qpos[self._wheel_q] - before) / dt
         v = 0.5 * (omega[:, 0] + omega[:, 1]) * self.radius

@@ -266,7 +266,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / f"compare-{Path(args.config).stem}"
     try:
         rows, paths = run_compare(args.config, args.controllers.split(","), Path(out),
-                                  overrides=_parse_set(args.set))
+                                  overrides=_parse_set(args.set),
+                                  worlds=args.worlds.split(",") if args.worlds else None)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -399,6 +400,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", help="scenario YAML")
     p.add_argument("--controllers", default="paper,linear,l-psi",
                    help="comma-separated: paper, sign, linear, l-psi")
+    p.add_argument("--worlds", help="comma-separated world kinds (kinematic, mujoco): one run "
+                                    "per world with the scenario's controller, instead")
     p.add_argument("--out", type=Path, help="folder (default runs/compare-<name>)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config key, for every run")

@@ -1,5 +1,6 @@
 """`fleet compare CONFIG --controllers paper,linear,l-psi`: the same scenario and seed with
 each controller behind the same robot interface, as real fleets; one table and one figure.
+`fleet compare CONFIG --worlds kinematic,mujoco`: the same with one world per run instead.
 
 Per controller: convergence (final E, largest E after 20 s, settling time), constraint
 violations (ticks whose command as sent leaves the ellipse, and the world's saturations),
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from fleet.config import ScenarioConfig, load_config
+from fleet.world_spec import WORLD_KINDS
 from robots.control import CONTROLLERS
 
 
@@ -48,6 +50,13 @@ def analyse_run(run_dir: Path, config: ScenarioConfig) -> dict[str, Any]:
             peaks[robot] = max(peaks.get(robot, 0.0), wheel)
             if (v / spec[robot].a) ** 2 + (w / spec[robot].b) ** 2 > 1.0 + 1e-12:
                 violations[robot] = violations.get(robot, 0) + 1
+    achieved = 0.0  # the ellipse value of (v, w) as the world applied it
+    with open(run_dir / "states.csv", newline="") as f:
+        for row in csv.DictReader(f):
+            robot = spec[int(row["robot"])]
+            if robot.d is not None:
+                achieved = max(achieved, (float(row["v"]) / robot.a) ** 2
+                               + (float(row["w"]) / robot.b) ** 2)
     pairs = summary["pairs"]
     return {
         "outcome": summary["outcome"],
@@ -57,6 +66,7 @@ def analyse_run(run_dir: Path, config: ScenarioConfig) -> dict[str, Any]:
                                      for p in pairs.values())
         else max(p["settling_time_E_below_0.05"] for p in pairs.values()),
         "max_ellipse": max(p["max_ellipse"] for p in pairs.values()),
+        "max_ellipse_applied": achieved,
         "ticks_outside_ellipse": sum(violations.values()),
         "saturations": sum(summary["world"]["saturations"].values()),
         "max_wheel_speed_over_V": max(peaks[r.id] for r in config.robots[1:]),
@@ -65,18 +75,27 @@ def analyse_run(run_dir: Path, config: ScenarioConfig) -> dict[str, Any]:
 
 
 def run_compare(config_path: str, controllers: Sequence[str], out_dir: Path, *,
-                overrides: dict[str, Any] | None = None, show_progress: bool = True
+                overrides: dict[str, Any] | None = None, show_progress: bool = True,
+                worlds: Sequence[str] | None = None
                 ) -> tuple[list[dict[str, Any]], list[Path]]:
-    """Run the scenario once per controller (same seed), write the table and the figure."""
+    """Run the scenario once per controller (or, given `worlds`, once per world kind with the
+    scenario's controller; same seed), write the table and the figure."""
     unknown = [c for c in controllers if c not in CONTROLLERS]
     if unknown:
         raise ValueError(f"--controllers: unknown {unknown}; expected some of {CONTROLLERS}")
+    unknown = [w for w in worlds or () if w not in WORLD_KINDS]
+    if unknown:
+        raise ValueError(f"--worlds: unknown {unknown}; expected some of {WORLD_KINDS}")
+    # The kinematic world takes no physics keys: it replaces the scenario's `world` whole.
+    runs = ([(w, "world={kind: kinematic}" if w == "kinematic" else f"world.kind={w}")
+             for w in worlds] if worlds
+            else [(c, f"controller={c}") for c in controllers])
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = []
-    for name in controllers:
+    for name, setting in runs:
         run_dir = out_dir / name
         args = [sys.executable, "-m", "fleet", "run", config_path, "--out", str(run_dir),
-                "--quiet", "--no-figures", "--set", f"controller={name}"]
+                "--quiet", "--no-figures", "--set", setting]
         for key, value in (overrides or {}).items():
             args += ["--set", f"{key}={json.dumps(value)}"]
         if show_progress:
@@ -89,7 +108,7 @@ def run_compare(config_path: str, controllers: Sequence[str], out_dir: Path, *,
         rows.append({"controller": name, "run": str(run_dir), **analyse_run(run_dir, config)})
     table = out_dir / "compare.csv"
     columns = ["controller", "outcome", "final_E", "max_E_after_20s", "settling_time",
-               "max_ellipse", "ticks_outside_ellipse", "saturations",
+               "max_ellipse", "max_ellipse_applied", "ticks_outside_ellipse", "saturations",
                "max_wheel_speed_over_V", "error"]
     with open(table, "w", newline="") as f:
         writer = csv.DictWriter(f, columns, extrasaction="ignore")
@@ -138,21 +157,23 @@ def _figure(rows: list[dict[str, Any]], path: Path) -> Path:
         bottom.set_ylabel("w (rad/s)")
         bottom.grid(True, alpha=0.3)
         bottom.legend(fontsize=8)
-    fig.suptitle("fleet compare: same scenario and seed, one controller per column")
+    fig.suptitle("fleet compare: same scenario and seed, one run per column")
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
-    lines = [f"{'controller':>10} {'final E':>10} {'max E>20s':>10} {'settle s':>9} "
-             f"{'max ellipse':>11} {'outside':>8} {'saturated':>9} {'wheel/V':>8}"]
+    lines = [f"{'run':>10} {'final E':>10} {'max E>20s':>10} {'settle s':>9} "
+             f"{'max ellipse':>11} {'applied':>8} {'outside':>8} {'saturated':>9} "
+             f"{'wheel/V':>8}"]
     for r in rows:
         if "error" in r and "run" not in r:
             lines.append(f"{r['controller']:>10} failed: {r['error'][:80]}")
             continue
         settle = "-" if r["settling_time"] is None else f"{r['settling_time']:.2f}"
         lines.append(f"{r['controller']:>10} {r['final_E']:10.3g} {r['max_E_after_20s']:10.3g} "
-                     f"{settle:>9} {r['max_ellipse']:11.4f} {r['ticks_outside_ellipse']:8d} "
+                     f"{settle:>9} {r['max_ellipse']:11.4f} {r['max_ellipse_applied']:8.4f} "
+                     f"{r['ticks_outside_ellipse']:8d} "
                      f"{r['saturations']:9d} {r['max_wheel_speed_over_V']:8.3f}")
     return "\n".join(lines)

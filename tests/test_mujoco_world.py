@@ -176,3 +176,28 @@ def test_paper_mujoco_runs_twice_to_identical_csvs(tmp_path: Path) -> None:
     assert len(rows) == 2 * 600
     # The column closes in from E ~ 1.5 m in these 6 s (docs/physics.md has the full run).
     assert max(float(r["E"]) for r in rows if float(r["t"]) > 5.9) < 0.3
+
+
+def test_compare_the_two_worlds_in_one_table_and_one_figure(tmp_path: Path) -> None:
+    out = tmp_path / "compare"
+    result = run_fleet("compare", str(PAPER_MUJOCO), "--worlds", "kinematic,mujoco",
+                       "--out", str(out), "--set", "duration=4", timeout=300)
+    assert result.returncode == 0, result.stderr
+    rows = {r["controller"]: r for r in read_rows(out / "compare.csv")}
+    assert list(rows) == ["kinematic", "mujoco"]
+    assert [yaml.safe_load((out / k / "config.yaml").read_text())["world"]["kind"]
+            for k in rows] == ["kinematic", "mujoco"]
+    # Same scenario and seed: only the world differs, and so does the outcome.
+    assert rows["kinematic"]["final_E"] != rows["mujoco"]["final_E"]
+    # The kinematic world applies what was sent; the physical wheels do not, exactly.
+    kinematic = rows["kinematic"]
+    assert float(kinematic["max_ellipse_applied"]) == pytest.approx(
+        float(kinematic["max_ellipse"]), rel=1e-9)
+    assert float(rows["mujoco"]["max_ellipse_applied"]) != float(rows["mujoco"]["max_ellipse"])
+    assert (out / "compare.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_compare_refuses_an_unknown_world(tmp_path: Path) -> None:
+    result = run_fleet("compare", str(PAPER_MUJOCO), "--worlds", "kinematic,gazebo",
+                       "--out", str(tmp_path / "c"))
+    assert result.returncode == 2 and "unknown ['gazebo']" in result.stderr

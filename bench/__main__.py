@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import os
@@ -180,6 +181,12 @@ def run_all(quick: bool, work: Path, log: Any) -> dict[str, Any]:
     for n in rt_sizes:
         log(f"realtime N={n}")
         results["realtime"].append(realtime_at_scale(n, 1.0 if quick else 4.0, work))
+    # Not in --quick: the smoke run has a time budget, and bench.physics has its own --quick.
+    if not quick and importlib.util.find_spec("mujoco") is not None:
+        from bench import physics
+
+        log("physics world")
+        results["physics"] = physics.run(work, quick)
     results["meta"]["bench_wall_s"] = time.perf_counter() - t0
     results["meta"]["loadavg_end"] = list(os.getloadavg())
     return results
@@ -279,6 +286,10 @@ def table(results: dict[str, Any]) -> str:
                  "over the simulation / its wall time; startup = summary wall_time_s.startup,"
                  " from the world's session open; cmd->alive = from the command, by "
                  "events.jsonl)")
+    if "physics" in results:
+        from bench import physics
+
+        lines.append("\n" + physics.table(results["physics"]))
     lines.append(f"\nbenchmark wall time: {m['bench_wall_s']:.1f} s; load average (1, 5, 15 min)"
                  f" at start {_load(m['loadavg_start'])}, at end {_load(m['loadavg_end'])}")
     return "\n".join(lines)

@@ -744,13 +744,14 @@ class ProcessSchedule:
         """Robots whose restart falls at or before t and was not asked for yet (each once)."""
         due = []
         for fault in self.robot_faults:
-            key = (fault.robot_id, fault.down_until)
-            if fault.restart_at is None or key in self._restarts_requested \
+            robot = fault.robot_id
+            key = (robot or 0, fault.down_until)
+            if robot is None or fault.restart_at is None or key in self._restarts_requested \
                     or t < fault.restart_at - EPS_T:
                 continue
             self._restarts_requested.add(key)
-            due.append(fault.robot_id)
-        return [r for r in due if r is not None]
+            due.append(robot)
+        return due
 
     @staticmethod
     def process_names(processes: Sequence[ProcessFault]) -> set[str]:

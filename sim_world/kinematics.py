@@ -47,7 +47,7 @@ def relative_measurements(
     l_ij = np.hypot(dx, dy)
     psi = wrap_angle(np.arctan2(dy, dx) - foll[:, 2])
     beta = wrap_angle(lead[:, 2] - foll[:, 2])
-    return l_ij, psi, beta
+    return l_ij, np.asarray(psi), np.asarray(beta)
 
 
 def formation_errors_truth(
@@ -71,7 +71,8 @@ def noisy_measurements(
     """
     draws = rng.standard_normal(std.shape) * std
     l_ij = np.maximum(true[0] + draws[:, 0], 0.0)
-    return l_ij, wrap_angle(true[1] + draws[:, 1]), wrap_angle(true[2] + draws[:, 2])
+    return (l_ij, np.asarray(wrap_angle(true[1] + draws[:, 1])),
+            np.asarray(wrap_angle(true[2] + draws[:, 2])))
 
 
 def saturate_to_ellipse(

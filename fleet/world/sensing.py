@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Collection, Mapping
+from typing import Any
 
 import zenoh
 
@@ -30,7 +31,8 @@ class SensorSide:
         for robot in robot_ids:
             pub = stack.enter_context(session.declare_publisher(keys.sensor(robot)))
             stack.enter_context(pub.declare_matching_listener(inbox.matching(str(robot))))
-            if pub.matching_status.matching:
+            status: Any = pub.matching_status  # a MatchingStatus; the stubs say bool
+            if status.matching:
                 self.matched_at_start.add(robot)
             name = sensor_link(robot)
             self.links[robot] = OutLink(name, pub, counters,
@@ -43,8 +45,10 @@ class SensorSide:
         for robot, out in self.links.items():
             reading = self._faulty(robot, readings.get(robot), t)
             lead_expected = robot - 1 in active
-            out.send(reading, t, lambda due, expected=lead_expected: encode_sensor(
-                SensorMsg(k, t, due, expected)))
+            def envelope(due: tuple[Reading, ...], expected: bool = lead_expected) -> bytes:
+                return encode_sensor(SensorMsg(k, t, due, expected))
+
+            out.send(reading, t, envelope)
 
     def _faulty(self, robot: int, reading: Reading | None, t: float) -> Reading | None:
         faults = self.faults.get(robot)

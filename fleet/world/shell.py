@@ -271,8 +271,10 @@ class WorldNode:
                 continue
             self._tell_launcher({"request": "start", "robot": robot, "t": t})
             self.events.event(t, "robot_restart_requested", f"robot:{robot}")
-            if not self._wait(lambda r=robot: r in self.alive and r in self.matched,
-                              startup_timeout):
+            def back(r: int = robot) -> bool:
+                return r in self.alive and r in self.matched
+
+            if not self._wait(back, startup_timeout):
                 raise RobotLost(f"robot {robot} did not come back by t={t:.3f} s")
             self.active.add(robot)
             self.events.event(t, "robot_restarted", f"robot:{robot}")

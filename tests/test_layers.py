@@ -1,0 +1,54 @@
+"""The layers of docs/architecture.md hold: `lint-imports` (import-linter, the contracts in
+pyproject.toml) passes on the tree, and fails, naming the contract, when a forbidden import
+is added to a copy of it."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("fleet", "robots", "sim_world")
+
+
+def _lint_imports(tree: Path) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    exe = Path(sys.executable).with_name("lint-imports")
+    return subprocess.run([str(exe), "--no-cache"], cwd=tree, env=env, capture_output=True,
+                          text=True, timeout=120)
+
+
+def _copy_tree(dest: Path) -> Path:
+    for name in PACKAGES:
+        shutil.copytree(ROOT / name, dest / name,
+                        ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "pyproject.toml", dest / "pyproject.toml")
+    return dest
+
+
+def test_the_layer_contracts_hold() -> None:
+    result = _lint_imports(ROOT)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "broken" not in result.stdout.split("Contracts:")[-1].replace("0 broken", "")
+
+
+@pytest.mark.parametrize(("module", "line", "contract"), [
+    ("robots/control.py", "import fleet.launcher", "Robots and worlds stand on the foundation"),
+    ("fleet/world/shell.py", "import sim_world.backend", "The world shell drives any world"),
+    ("fleet/wire/contract.py", "import zenoh", "Pure layers import no Zenoh"),
+    ("fleet/scenario/constraints.py", "import fleet.report", "The foundation imports nothing"),
+])
+def test_a_forbidden_import_breaks_its_contract(tmp_path: Path, module: str, line: str,
+                                                contract: str) -> None:
+    tree = _copy_tree(tmp_path)
+    path = tree / module
+    path.write_text(path.read_text() + f"\n{line}  # added by the test\n")
+    result = _lint_imports(tree)
+    assert result.returncode != 0
+    assert contract in result.stdout
+    assert f"{module[:-3].replace('/', '.')} ->" in result.stdout

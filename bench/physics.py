@@ -33,8 +33,8 @@ def physics_column(n: int, duration: float, world: str) -> dict[str, Any]:
 
 def world_step(n: int, ticks: int = 500) -> dict[str, Any]:
     """Wall seconds per tick of the world alone: sense + actuate, for each world kind."""
-    from fleet.config import parse_config
-    from sim_world.worlds import create_world
+    from fleet.scenario.config import parse_config
+    from fleet.worlds import create_backend as create_world
 
     out: dict[str, Any] = {"n": n, "ticks": ticks}
     for kind in ("kinematic", "mujoco"):

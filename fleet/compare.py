@@ -19,8 +19,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from fleet.config import ScenarioConfig, load_config
-from fleet.world_spec import WORLD_KINDS
+from fleet.scenario.config import ScenarioConfig, load_config
+from fleet.scenario.world_spec import WORLD_KINDS
 from robots.control import CONTROLLERS
 
 

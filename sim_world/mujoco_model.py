@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fleet.world_spec import MujocoSpec
+from fleet.scenario.world_spec import MujocoSpec
 
 CASTER_RADIUS = 0.03  # m
 # The casters hang this far above the ground: the chassis rests on the wheels and the

@@ -22,14 +22,19 @@ import can
 import mujoco
 import numpy as np
 
-from fleet.can_codec import AXIS_STATE_CLOSED_LOOP_CONTROL
-from fleet.config import RobotSpec, ScenarioConfig
-from fleet.contract import Reading
 from fleet.faults import rng_for
-from fleet.world_api import WorldBackend
-from fleet.world_spec import MujocoSpec
+from fleet.scenario.config import RobotSpec, ScenarioConfig
+from fleet.scenario.world_spec import MujocoSpec
+from fleet.wire.can_codec import AXIS_STATE_CLOSED_LOOP_CONTROL
+from fleet.wire.contract import Reading
+from fleet.world.backend import WorldBackend, WorldKind
 from sim_world.backend import _drive
-from sim_world.kinematics import noisy_measurements, relative_measurements, wrap_angle
+from sim_world.kinematics import (
+    formation_errors_truth,
+    noisy_measurements,
+    relative_measurements,
+    wrap_angle,
+)
 from sim_world.motor_driver import DifferentialDrive
 from sim_world.mujoco_model import RobotBody, build_mjcf, yaw_quat
 
@@ -98,6 +103,8 @@ class MujocoWorld(WorldBackend):
         self.max_achieved_ratio = np.zeros(n)
         self.max_slip = np.zeros(n)  # m/s: chassis speed the wheels' rolling does not explain
         self._closed = np.ones((n, 2), dtype=bool)
+        self.kind = WorldKind("mujoco", can_wheels=bool(self.drives), ground_truth=True)
+        self._d = np.array([r.d for r in robots[1:]])
 
     # --- state ------------------------------------------------------------------------
 
@@ -156,6 +163,9 @@ class MujocoWorld(WorldBackend):
     def truth(self) -> np.ndarray:
         return self.poses.copy()
 
+    def formation_errors(self) -> tuple[np.ndarray, np.ndarray]:
+        return formation_errors_truth(self.poses, self.leaders, self.followers, self._d)
+
     def restore(self, poses: np.ndarray) -> None:
         """Resume from recorded poses: the robots at rest there (speeds are not recorded)."""
         self._place(np.array(poses, dtype=float))
@@ -210,6 +220,7 @@ class MujocoWorld(WorldBackend):
 
     def actuate(self, commands: Mapping[int, tuple[float, float]], dt: float
                 ) -> dict[int, tuple[float, float]]:
+        self.check_commands(commands)
         if self.drives:
             setpoints = self._setpoints_from_drivers(dt)
             self._enable_loops()

@@ -15,8 +15,8 @@ pytest.importorskip("mujoco")
 from contract_suite import ROOT, WorldContract, _fleet  # noqa: E402
 from fleet_helpers import read_rows, run_fleet  # noqa: E402
 
-from fleet.can_codec import CMD_GET_ENCODER_ESTIMATES, decode_frame  # noqa: E402
-from fleet.config import ConfigError, parse_config  # noqa: E402
+from fleet.scenario.config import ConfigError, parse_config  # noqa: E402
+from fleet.wire.can_codec import CMD_GET_ENCODER_ESTIMATES, decode_frame  # noqa: E402
 from sim_world.backend import SimWorld  # noqa: E402
 from sim_world.kinematics import unicycle_step  # noqa: E402
 from sim_world.mujoco_world import MujocoWorld  # noqa: E402
@@ -111,7 +111,7 @@ def test_with_can_the_drivers_set_points_move_it_and_the_encoders_read_the_joint
         world.sense(k, t)
         for frame in drive1.command_frames(0.5, 0.0, t):
             assert world.deliver_frames(1, [frame], t) == [None]
-        world.actuate({1: (9.9, 9.9), 2: (9.9, 9.9)}, DT)  # with CAN the (v, w) is ignored
+        world.actuate({}, DT)  # with CAN on, the frames drive the wheels
     travelled = world.truth()[0, 0]
     assert 0.35 < travelled < 0.5  # 1 s at 0.5 m/s, less the spin-up
     assert np.allclose(world.truth()[1], [-3, 2, 1.0], atol=1e-4)  # nobody commanded robot 2

@@ -19,7 +19,7 @@ from typing import Any
 import yaml
 
 from fleet.faults import FaultPlan
-from fleet.world_spec import WorldSpec, WorldSpecError, read_world
+from fleet.scenario.world_spec import WorldSpec, WorldSpecError, read_world
 from robots.control import CONTROLLERS, Feasibility, theorem1_feasibility, wheel_constraint
 from robots.trajectory import TRAJECTORY_KINDS, create_trajectory
 
@@ -175,7 +175,7 @@ class ScenarioConfig:
     faults: FaultPlan
     can: CanSpec
     raw: dict[str, Any] = field(repr=False)
-    world: WorldSpec = field(default_factory=WorldSpec)  # fleet/world_spec.py
+    world: WorldSpec = field(default_factory=WorldSpec)  # fleet/scenario/world_spec.py
 
     @property
     def n_ticks(self) -> int:

@@ -119,7 +119,7 @@ class MujocoWorld(WorldBackend):
     def _place(self, poses: np.ndarray) -> None:
         """Robots at (x, y, theta) at rest, keeping the settled height and tilt."""
         qpos = self.data.qpos
-        turn = wrap_angle(poses[:, 2] - self._read_poses()[:, 2])
+        turn = np.asarray(wrap_angle(poses[:, 2] - self._read_poses()[:, 2]))
         qpos[self._pos[:, 0]] = poses[:, 0]
         qpos[self._pos[:, 1]] = poses[:, 1]
         for n, dtheta in enumerate(turn):

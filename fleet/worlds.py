@@ -21,7 +21,14 @@ def _kinematic(config: ScenarioConfig) -> WorldBackend:
     return SimWorld(config)
 
 
-WORLDS: dict[str, WorldFactory] = {"kinematic": _kinematic}
+def _mujoco(config: ScenarioConfig) -> WorldBackend:
+    # Imported only here: the kinematic world runs without MuJoCo installed.
+    from sim_world.mujoco_world import MujocoWorld
+
+    return MujocoWorld(config)
+
+
+WORLDS: dict[str, WorldFactory] = {"kinematic": _kinematic, "mujoco": _mujoco}
 
 
 def world_kind(config: ScenarioConfig) -> str:

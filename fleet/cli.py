@@ -13,9 +13,11 @@ from pathlib import Path
 from typing import Any
 
 from fleet.config import ConfigError, ScenarioConfig, load_config
+from fleet.idclaim import ClaimRefused
 from fleet.zenoh_conf import SessionOptions, robot_options, world_options
 
 EXIT_CONFIG = 2
+EXIT_REFUSED = 5  # --id auto: the world has no id left for this robot
 
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
@@ -82,6 +84,15 @@ def _session_options(args: argparse.Namespace, config: ScenarioConfig,
         listen=tuple(args.listen) or z.listen,
         config_file=args.zenoh_config or own_config or z.config_file,
     )
+
+
+def _robot_id(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer or auto, got {text!r}") from None
 
 
 def _die_with_parent() -> None:
@@ -184,6 +195,12 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
     _die_with_parent()
     config, _ = _load(args)
+    if args.id == "auto":  # fleet.idclaim: the world hands out the id
+        from fleet.idclaim import claim_over, default_claim_key
+        key = args.claim_key or default_claim_key()
+        args.id = claim_over(robot_options(config.zenoh.world_endpoint, _session_options(
+            args, config)), args.run_id, key, args.startup_timeout)
+        logging.getLogger("fleet.robot").info("claim key %r: robot id %d", key, args.id)
     if not 1 <= args.id <= len(config.robots):
         raise ConfigError(args.config, "--id", f"the scenario has robots 1..{len(config.robots)}"
                                                 f", got {args.id}")
@@ -347,7 +364,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("robot", help="run one robot process by hand")
     _scenario_args(p)
     _zenoh_args(p)
-    p.add_argument("--id", type=int, required=True, help="robot id, 1 = the head")
+    p.add_argument("--id", type=_robot_id, required=True,
+                   help="robot id, 1 = the head; auto: claim the next free one from the world")
+    p.add_argument("--claim-key", help="with --id auto: who claims (default: the host name, "
+                                       "a container's id); the same key gets the same id")
     p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
     p.add_argument("--startup-timeout", type=float, default=60.0,
                    help="s to wait for the world (and the follower) to subscribe")
@@ -440,6 +460,9 @@ def main(argv: list[str] | None = None) -> int:
     except TimeoutError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 4
+    except ClaimRefused as exc:
+        print(f"error: id claim refused: {exc}", file=sys.stderr)
+        return EXIT_REFUSED
     except KeyboardInterrupt:
         return 130
 

@@ -57,6 +57,7 @@ from fleet.contract import (
     sensor_link,
 )
 from fleet.faults import SensorFaults, fault_event
+from fleet.idclaim import IdAllocator, serve_claims
 from fleet.inbox import Inbox
 from fleet.links import LinkCounters, OutLink, merge_link_counts
 from fleet.recorder import RunRecorder, last_recorded_tick
@@ -112,7 +113,8 @@ class WorldNode:
         self.robot_stats: dict[int, dict[str, dict[str, int]]] = {}
         self.robot_errors: dict[int, str] = {}
         self.running = False
-        self.lost: list[str] = []  # unscheduled robot deaths
+        self.lost: dict[int, str] = {}  # unscheduled robot deaths, until they rejoin
+        self.rejoined: list[dict[str, Any]] = []  # lost robots that came back
         self.tick = 0
         self.ticks_done = 0  # ticks stepped, counted from tick 0 (a resumed run included)
         self.first_tick = 0
@@ -158,6 +160,10 @@ class WorldNode:
         elif kind in ("matched", "unmatched"):
             self._handle_liveliness(kind, key)
             (self.matched.add if kind == "matched" else self.matched.discard)(int(key))
+        elif kind == "claim":  # fleet.idclaim: who got which id, or why not
+            robot, refusal = json.loads(payload)
+            self.event(self.tick * self.config.dt, "id_refused" if refusal else "id_claimed",
+                       f"robot:{robot}" if robot else "world", claim_key=key, refusal=refusal)
         elif kind == "stats":
             try:
                 robot, links, last_error = decode_stats(key, payload)
@@ -222,7 +228,7 @@ class WorldNode:
         self.event(t, "robot_killed" if scheduled else "robot_lost", f"robot:{robot}")
         if not scheduled:
             # The run goes on without it, as a real column would, and ends in error.
-            self.lost.append(f"robot {robot} left at t={t:.3f} s (tick {self.tick})")
+            self.lost[robot] = f"robot {robot} left at t={t:.3f} s (tick {self.tick})"
             log.error("robot %d lost at t=%.3f s: going on without it", robot, t)
 
     def _holds(self, until: Callable[[], bool]) -> bool:
@@ -341,6 +347,9 @@ class WorldNode:
                                          self.config.faults.build_link(name, self.config.seed))
             control = enter(session.declare_publisher(self.keys.control()))
             enter(session.declare_queryable(self.keys.status(), self._on_status_query))
+            enter(serve_claims(session, self.keys, IdAllocator(self.robot_ids),
+                               lambda key, robot, refusal: self.inbox.put(
+                                   "claim", key, json.dumps([robot, refusal]).encode())))
             enter(session.liveliness().declare_token(self.keys.alive_world()))
             recorder = enter(RunRecorder(self.out_dir, self.config, append=self.resume))
             self.recorder = recorder
@@ -374,7 +383,7 @@ class WorldNode:
                 outcome, error = "robot_lost", str(exc)
             finally:
                 if self.lost and outcome == "completed":
-                    outcome, error = "robot_lost", "; ".join(self.lost)
+                    outcome, error = "robot_lost", "; ".join(self.lost.values())
                 self.running = False
                 sim_wall = time.monotonic() - t_sim
             reporting = everyone & self.alive  # those alive now answer at once
@@ -401,7 +410,9 @@ class WorldNode:
                    tick=self.first_tick)
 
     def _process_faults_at(self, t: float, startup_timeout: float) -> None:
-        """Scheduled world kill and robot restarts that fall on this tick."""
+        """Scheduled world kill and robot restarts that fall on this tick; lost robots that
+        are back rejoin."""
+        self._readmit_returned(t)
         for fault in self.world_faults:
             if fault.kill_at - EPS_T <= t < fault.kill_at + self.config.dt - EPS_T \
                     and not self.resume:
@@ -428,6 +439,18 @@ class WorldNode:
                 raise RobotLost(f"robot {robot} did not come back by t={t:.3f} s")
             self.active.add(robot)
             self.event(t, "robot_restarted", f"robot:{robot}")
+
+    def _readmit_returned(self, t: float) -> None:
+        """A robot lost mid-run, alive and subscribed again (a container killed and started
+        again, its id claimed back), rejoins the barrier at this tick, as a restarted one."""
+        with self.lock:
+            back = sorted(r for r in self.lost if r in self.alive and r in self.matched)
+            self.active.update(back)
+        for robot in back:
+            left = self.lost.pop(robot)
+            self.rejoined.append({"robot": robot, "lost": left, "rejoined_t": round(t, 9)})
+            self.event(t, "robot_rejoined", f"robot:{robot}")
+            log.warning("robot %d rejoined at t=%.3f s", robot, t)
 
     def _run_lockstep(self, sensors: dict[int, OutLink], recorder: RunRecorder,
                       startup_timeout: float) -> None:
@@ -566,6 +589,7 @@ class WorldNode:
             "links": links,
             "messages_dropped": sum(c["dropped"] for c in links.values()),
             "robots_reporting": sorted(self.robot_stats),
+            "robots_rejoined": self.rejoined,
             "world": {
                 "saturations": {str(k): v for k, v in self.backend.saturations().items()},
                 "tick_timeouts": {str(k): v for k, v in self.stats.tick_timeouts.items()},

@@ -60,6 +60,7 @@ from robots.trajectory import create_trajectory
 log = logging.getLogger("fleet.robot")
 
 LEAD_GRACE_S = 0.5  # s of wall time to wait for the lead of a leader seen to go
+WORLD_EXIT_GRACE_S = 10.0  # s of wall time a robot ended by the world waits for it to go
 
 
 class RobotNode:
@@ -96,6 +97,7 @@ class RobotNode:
         self.last_error = ""
         self.stopped_for_silence = False
         self.done = False
+        self.ended_by_world = False
         self.use_can = config.can.enabled
         self.lock = threading.Lock()  # the state, shared by Zenoh's callback threads
         self.leader_gone = False
@@ -229,7 +231,7 @@ class RobotNode:
                 log.warning("dropped invalid control: %s", exc)
                 return
             log.info("robot %d: the world ended the run", self.id)
-            self.done = True
+            self.done = self.ended_by_world = True
 
     def _on_leader_token(self, sample: zenoh.Sample) -> None:
         kind = "leader_joined" if sample.kind == zenoh.SampleKind.PUT else "leader_left"
@@ -374,6 +376,22 @@ class RobotNode:
             self._serve()
             session.put(keys.stats(self.id),
                         encode_stats(self.id, self._counters_with_faults(), self.last_error))
+            if self.ended_by_world:
+                self._wait_for_world_to_go()
+
+    def _wait_for_world_to_go(self) -> None:
+        """The world exits last: compose's `up --exit-code-from world` stops every container
+        when the first one exits, so the world's status is the run's only if it goes first."""
+        deadline = time.monotonic() + WORLD_EXIT_GRACE_S
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                kind, name, _ = self.inbox.get(timeout=remaining)
+            except queue.Empty:
+                break
+            if (kind, name) == ("unmatched", "world") or kind == "stop":
+                return
+        log.warning("robot %d: the world still there %g s after the end", self.id,
+                    WORLD_EXIT_GRACE_S)
 
     def _serve(self) -> None:
         """The main thread keeps the control plane: signals, the end, and the silence

@@ -163,7 +163,8 @@ class WorldNode:
         elif kind == "claim":  # fleet.idclaim: who got which id, or why not
             robot, refusal = json.loads(payload)
             self.event(self.tick * self.config.dt, "id_refused" if refusal else "id_claimed",
-                       f"robot:{robot}" if robot else "world", claim_key=key, refusal=refusal)
+                       f"robot:{robot}" if robot else "world", claim_key=key,
+                       **({"refusal": refusal} if refusal else {}))
         elif kind == "stats":
             try:
                 robot, links, last_error = decode_stats(key, payload)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -107,3 +108,8 @@ def stop_processes(procs: list[subprocess.Popen], grace: float = 10.0) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=5)
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    """One JSON object a line (events.jsonl)."""
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]

@@ -39,6 +39,7 @@ COPY fleet /app/fleet
 COPY robots /app/robots
 COPY sim_world /app/sim_world
 COPY configs /app/configs
+COPY containers/zenoh-client.json5 /app/containers/
 RUN pip install ${PIP_OPTIONS} --no-deps --no-build-isolation . \
     && rm -rf /wheelhouse build ./*.egg-info \
     && mkdir -p /app/runs && chown fleet:fleet /app/runs \

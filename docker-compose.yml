@@ -1,17 +1,23 @@
-# The paper scenario (configs/paper.yaml) as containers: an Eclipse Zenoh router, the world and
-# one container per robot, every fleet process a Zenoh *client* of the router (no peer mesh).
+# A scenario as containers: an Eclipse Zenoh router, the world, and one `robot` service scaled
+# to the scenario's robots; every fleet process a Zenoh *client* of the router (no peer mesh).
+# Each robot starts with `--id auto` and claims the next free id from the world.
 #
-#   docker compose up --build --exit-code-from world
+#   docker compose up --build --scale robot=3 --exit-code-from world; docker compose down
 #
-# The run folder lands in ./runs/paper (summary.json, errors.csv, ...). On several machines run
-# the same commands by hand with --connect tcp/<router-host>:7447: see docs/multihost.md.
-name: column-fleet
+# The status is the world's: 0 for a completed run, non-zero for a failed one (the robots
+# exit after the world). The run folder lands in ./runs/paper (summary.json, errors.csv, ...).
+# Another scenario: SCENARIO=configs/column10.yaml RUN_ID=column10 ROBOTS=10, --scale robot=10.
+# Without an image registry (podman, a Debian base built here): add -f docker-compose.local.yml
+# (docs/containers.md). podman-compose 1.0.3 ignores --scale: it starts deploy.replicas, i.e.
+# ROBOTS. On several machines: docs/multihost.md.
 
 x-fleet: &fleet
-  build: .
+  build:
+    context: .
   image: column-fleet:0.1.0
+  user: "${FLEET_UID:-1000}:${FLEET_GID:-1000}"
   volumes:
-    - ./runs:/app/runs
+    - ${FLEET_RUNS:-./runs}:/app/runs
   restart: "no"
 
 services:
@@ -21,48 +27,34 @@ services:
     command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
     expose:
       - "7447"
-    healthcheck:
-      # A client fails at once if the router is not listening yet: start the fleet when it is.
-      test: ["CMD-SHELL", "nc -z 127.0.0.1 7447"]
-      interval: 1s
-      timeout: 2s
-      retries: 30
-      start_period: 1s
 
   world:
     <<: *fleet
-    command: ["world", "configs/paper.yaml", "--run-id", "paper", "--out", "runs/paper",
-              "--mode", "client", "--connect", "tcp/router:7447"]
+    command: ["world", "${SCENARIO:-configs/paper.yaml}", "--run-id", "${RUN_ID:-paper}",
+              "--out", "runs/${RUN_ID:-paper}", "--mode", "client",
+              "--connect", "tcp/router:7447", "--zenoh-config", "containers/zenoh-client.json5",
+              "--startup-timeout", "120"]
     depends_on:
       router:
-        condition: service_healthy
-
-  robot-1:
-    <<: *fleet
-    command: ["robot", "configs/paper.yaml", "--id", "1", "--mode", "client",
-              "--connect", "tcp/router:7447", "--run-id", "paper"]
-    depends_on:
-      router:
-        condition: service_healthy
-      world:
         condition: service_started
+    healthcheck:
+      # Healthy once the world answers its status query through the router.
+      test: ["CMD-SHELL", "fleet status --run-id ${RUN_ID:-paper} --connect tcp/router:7447 --timeout 2 > /dev/null"]
+      interval: 5s
+      timeout: 10s
+      retries: 20
+      start_period: 5s
 
-  robot-2:
+  robot:
     <<: *fleet
-    command: ["robot", "configs/paper.yaml", "--id", "2", "--mode", "client",
-              "--connect", "tcp/router:7447", "--run-id", "paper"]
+    command: ["robot", "${SCENARIO:-configs/paper.yaml}", "--id", "auto",
+              "--run-id", "${RUN_ID:-paper}", "--mode", "client",
+              "--connect", "tcp/router:7447", "--zenoh-config", "containers/zenoh-client.json5",
+              "--startup-timeout", "120"]
+    deploy:
+      replicas: ${ROBOTS:-3}
     depends_on:
       router:
-        condition: service_healthy
-      world:
         condition: service_started
-
-  robot-3:
-    <<: *fleet
-    command: ["robot", "configs/paper.yaml", "--id", "3", "--mode", "client",
-              "--connect", "tcp/router:7447", "--run-id", "paper"]
-    depends_on:
-      router:
-        condition: service_healthy
       world:
-        condition: service_started
+        condition: service_healthy

@@ -395,6 +395,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-config", metavar="FILE",
                    help="a Zenoh JSON5 config (authentication, access control, TLS)")
     p.add_argument("--ready", action="store_true", help="print a JSON line once listening")
+    p.add_argument("--no-multicast-scouting", action="store_true",
+                   help="zenohd's flag, taken so that one command runs either router: "
+                        "multicast scouting is always off here")
     p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("status", help="the live processes of a run and the world's view")

@@ -21,8 +21,8 @@ from collections.abc import Callable, Sequence
 
 import zenoh
 
-from fleet.contract import Keys
-from fleet.zenoh_conf import SessionOptions, make_config
+from fleet.node.session import SessionOptions, make_config
+from fleet.wire.contract import Keys
 
 QUERY_TIMEOUT_S = 2.0  # one get, once the world is seen
 MAX_ATTEMPTS = 3  # gets: a world seen alive answers the first unless it just went

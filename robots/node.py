@@ -1,6 +1,6 @@
 """One robot's process: reads its sensor, computes its command, publishes it.
 
-The robot depends only on the topic contract (`fleet.contract`): its leader's reading from
+The robot depends only on the topic contract (`fleet.wire.contract`): its leader's reading from
 ``world/sensor/<id>``, its leader's velocity v_i from ``robot/<i>/lead``; it publishes its
 command on ``robot/<id>/cmd`` (to the world) and ``robot/<id>/lead`` (to its follower).
 
@@ -28,8 +28,12 @@ from collections.abc import Callable
 
 import zenoh
 
-from fleet.config import SafetySpec, ScenarioConfig
-from fleet.contract import (
+from fleet.faults import ProcessSchedule
+from fleet.node.inbox import Inbox
+from fleet.node.links import LinkCounters, OutLink
+from fleet.node.session import SessionOptions, make_config
+from fleet.scenario.config import SafetySpec, ScenarioConfig
+from fleet.wire.contract import (
     CanMsg,
     Command,
     CommandMsg,
@@ -51,9 +55,6 @@ from fleet.contract import (
     newest,
     sensor_link,
 )
-from fleet.inbox import Inbox
-from fleet.links import LinkCounters, OutLink
-from fleet.zenoh_conf import SessionOptions, make_config
 from robots.control import create_controller, formation_errors
 from robots.trajectory import create_trajectory
 
@@ -83,8 +84,7 @@ class RobotNode:
             c = self.spec.controller
             self.controller = create_controller(c.kind, self.spec.a, self.spec.b,
                                                 self.spec.d, c.k1, c.k2)  # type: ignore[arg-type]
-        self.kill_windows = [(f.kill_at, f.down_until) for f in config.faults.processes
-                             if f.robot_id == robot_id]
+        self.schedule = ProcessSchedule(config.faults.processes, config.dt)
         self.inbox = Inbox()
         self.counters = LinkCounters()
         self.sensor_buffer: dict[int, SensorMsg] = {}
@@ -149,7 +149,12 @@ class RobotNode:
         wheels = self.spec.wheels
         if wheels is None:
             raise ValueError(f"robot {self.id}: CAN needs its wheels {{V, L, r}}")
-        from fleet.can_codec import encode_set_input_vel, pack_frame, rad_s_to_rev_s, wheel_speeds
+        from fleet.wire.can_codec import (
+            encode_set_input_vel,
+            pack_frame,
+            rad_s_to_rev_s,
+            wheel_speeds,
+        )
 
         omega_l, omega_r = wheel_speeds(v, w, wheels.r, wheels.L)
         left, right = self.spec.can_nodes
@@ -182,11 +187,10 @@ class RobotNode:
     def _maybe_die(self, t: float) -> None:
         """A scheduled process fault: this robot SIGKILLs itself at its tick, so the kill
         falls on the same simulated instant in every run."""
-        for kill_at, down_until in self.kill_windows:
-            if kill_at - 1e-9 <= t < down_until - 1e-9:
-                log.warning("robot %d: scheduled kill at t=%.3f s", self.id, t)
-                logging.shutdown()
-                os.kill(os.getpid(), signal.SIGKILL)
+        if self.schedule.robot_down(self.id, t):
+            log.warning("robot %d: scheduled kill at t=%.3f s", self.id, t)
+            logging.shutdown()
+            os.kill(os.getpid(), signal.SIGKILL)
 
     # --- inbox ---------------------------------------------------------------------------
 
@@ -284,7 +288,7 @@ class RobotNode:
     def _handle_can_rx(self, key: str, payload: bytes) -> None:
         """Heartbeats and encoder estimates from the robot's motor drivers."""
         # Imported here: a robot without CAN never loads python-can and cantools (~12 MB).
-        from fleet.can_codec import CMD_HEARTBEAT, FrameError, decode_frame, unpack_frame
+        from fleet.wire.can_codec import CMD_HEARTBEAT, FrameError, decode_frame, unpack_frame
 
         link = can_rx_link(self.id)
         try:

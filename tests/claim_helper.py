@@ -8,7 +8,7 @@ import json
 import sys
 
 from fleet.idclaim import ClaimRefused, claim_over
-from fleet.zenoh_conf import SessionOptions
+from fleet.node.session import SessionOptions
 
 if __name__ == "__main__":
     endpoint, run_id, key = sys.argv[1:4]

@@ -16,7 +16,7 @@ import yaml
 from fleet_helpers import ROOT, fleet_cmd, read_jsonl, stop_processes
 
 from fleet.idclaim import ClaimRefused, IdAllocator
-from fleet.zenoh_conf import free_loopback_port
+from fleet.node.session import free_loopback_port
 
 HELPER = ROOT / "tests" / "claim_helper.py"
 

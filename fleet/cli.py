@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from fleet.idclaim import ClaimRefused
+from fleet.node.idclaim import ClaimRefused
 from fleet.node.session import SessionOptions, robot_options, world_options
 from fleet.scenario.config import ConfigError, ScenarioConfig, load_config
 
@@ -197,8 +197,8 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
     _die_with_parent()
     config, _ = _load(args)
-    if args.id == "auto":  # fleet.idclaim: the world hands out the id
-        from fleet.idclaim import claim_over, default_claim_key
+    if args.id == "auto":  # fleet.node.idclaim: the world hands out the id
+        from fleet.node.idclaim import claim_over, default_claim_key
         key = args.claim_key or default_claim_key()
         args.id = claim_over(robot_options(config.zenoh.world_endpoint, _session_options(
             args, config)), args.run_id, key, args.startup_timeout)

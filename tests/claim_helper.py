@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import sys
 
-from fleet.idclaim import ClaimRefused, claim_over
+from fleet.node.idclaim import ClaimRefused, claim_over
 from fleet.node.session import SessionOptions
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""`fleet robot --id auto`: ids claimed from the world (fleet/idclaim.py). The allocator's
+"""`fleet robot --id auto`: ids claimed from the world (fleet/node/idclaim.py). The allocator's
 rules as a unit, then real processes: 20 claimants started at once against a real `fleet
 world` of 20 robots get 1..20, each once; a key asking again gets its id back; one claimant
 too many is refused with a clear line and exit code 5; events.jsonl says who got what."""
@@ -15,7 +15,7 @@ import pytest
 import yaml
 from fleet_helpers import ROOT, fleet_cmd, read_jsonl, stop_processes
 
-from fleet.idclaim import ClaimRefused, IdAllocator
+from fleet.node.idclaim import ClaimRefused, IdAllocator
 from fleet.node.session import free_loopback_port
 
 HELPER = ROOT / "tests" / "claim_helper.py"

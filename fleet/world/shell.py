@@ -31,7 +31,7 @@ from typing import Any, TextIO
 import zenoh
 
 from fleet.faults import ProcessSchedule
-from fleet.idclaim import IdAllocator, serve_claims
+from fleet.node.idclaim import IdAllocator, serve_claims
 from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters
 from fleet.node.session import SessionOptions, make_config
@@ -109,7 +109,7 @@ class WorldNode:
         elif kind in ("matched", "unmatched"):
             self._handle_liveliness(kind, key)
             (self.matched.add if kind == "matched" else self.matched.discard)(int(key))
-        elif kind == "claim":  # fleet.idclaim: who got which id, or why not
+        elif kind == "claim":  # fleet.node.idclaim: who got which id, or why not
             robot, refusal = json.loads(payload)
             self.events.event(self.answers.tick * self.config.dt,
                               "id_refused" if refusal else "id_claimed",

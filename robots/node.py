@@ -27,6 +27,7 @@ from collections.abc import Callable
 
 import zenoh
 
+from fleet.faults import ProcessSchedule
 from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters, OutLink
 from fleet.node.session import SessionOptions, make_config
@@ -58,6 +59,7 @@ from robots.registry import follower_spec, make_law, make_trajectory
 log = logging.getLogger("fleet.robot")
 
 LEAD_GRACE_S = 0.5  # s of wall time to wait for the lead of a leader seen to go
+WORLD_EXIT_GRACE_S = 10.0  # s of wall time a robot ended by the world waits for it to go
 
 
 class RobotNode:
@@ -80,8 +82,7 @@ class RobotNode:
             # Built-in or plugin, behind the guard of robots.api: a failing law stops the robot.
             self.controller = make_law(self.spec.controller, follower_spec(self.spec))
         self.halted = True  # no command computed yet, or stopped since: reset the law first
-        self.kill_windows = [(f.kill_at, f.down_until) for f in config.faults.processes
-                             if f.robot_id == robot_id]
+        self.schedule = ProcessSchedule(config.faults.processes, config.dt)
         self.inbox = Inbox()
         self.counters = LinkCounters()
         self.sensor_buffer: dict[int, SensorMsg] = {}
@@ -94,6 +95,7 @@ class RobotNode:
         self.last_error = ""
         self.stopped_for_silence = False
         self.done = False
+        self.ended_by_world = False
         self.use_can = config.can.enabled
         self.lock = threading.Lock()  # the state, shared by Zenoh's callback threads
         self.leader_gone = False
@@ -187,11 +189,10 @@ class RobotNode:
     def _maybe_die(self, t: float) -> None:
         """A scheduled process fault: this robot SIGKILLs itself at its tick, so the kill
         falls on the same simulated instant in every run."""
-        for kill_at, down_until in self.kill_windows:
-            if kill_at - 1e-9 <= t < down_until - 1e-9:
-                log.warning("robot %d: scheduled kill at t=%.3f s", self.id, t)
-                logging.shutdown()
-                os.kill(os.getpid(), signal.SIGKILL)
+        if self.schedule.robot_down(self.id, t):
+            log.warning("robot %d: scheduled kill at t=%.3f s", self.id, t)
+            logging.shutdown()
+            os.kill(os.getpid(), signal.SIGKILL)
 
     # --- inbox ---------------------------------------------------------------------------
 
@@ -236,7 +237,7 @@ class RobotNode:
                 log.warning("dropped invalid control: %s", exc)
                 return
             log.info("robot %d: the world ended the run", self.id)
-            self.done = True
+            self.done = self.ended_by_world = True
 
     def _on_leader_token(self, sample: zenoh.Sample) -> None:
         kind = "leader_joined" if sample.kind == zenoh.SampleKind.PUT else "leader_left"
@@ -383,6 +384,22 @@ class RobotNode:
             session.put(keys.stats(self.id), encode_stats(
                 self.id, self._counters_with_faults(), self.last_error,
                 controller_errors=0 if self.is_head else self.controller.errors))
+            if self.ended_by_world:
+                self._wait_for_world_to_go()
+
+    def _wait_for_world_to_go(self) -> None:
+        """The world exits last: compose's `up --exit-code-from world` stops every container
+        when the first one exits, so the world's status is the run's only if it goes first."""
+        deadline = time.monotonic() + WORLD_EXIT_GRACE_S
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                kind, name, _ = self.inbox.get(timeout=remaining)
+            except queue.Empty:
+                break
+            if (kind, name) == ("unmatched", "world") or kind == "stop":
+                return
+        log.warning("robot %d: the world still there %g s after the end", self.id,
+                    WORLD_EXIT_GRACE_S)
 
     def _serve(self) -> None:
         """The main thread keeps the control plane: signals, the end, and the silence

@@ -11,8 +11,9 @@ A scenario names a controller by its `kind`:
   path without installing anything.
 
 Head trajectories (group ``column_fleet.trajectories``: a factory of the trajectory's mapping
-returning ``t -> (v, w)``) and worlds (group ``column_fleet.worlds``: a factory of the
-ScenarioConfig returning a `fleet.world.backend.WorldBackend`) are found the same way.
+returning ``t -> (v, w)``) are found the same way; worlds (group ``column_fleet.worlds``: a
+factory of the ScenarioConfig returning a `fleet.world.backend.WorldBackend`) are built by the
+tool layer, `fleet/worlds.py`, and `known_names("world")` lists them.
 
 The scenario model does not check names against a fixed list; `check_plugins`, called where
 the CLI loads a scenario, does, raising `PluginError` with the rule and the value.
@@ -57,7 +58,7 @@ def _builtins(what: str) -> tuple[str, ...]:
         return tuple(BUILTIN_CONTROLLERS)
     if what == "trajectory":
         return TRAJECTORY_KINDS
-    return ("sim",)
+    return ("kinematic", "mujoco")  # fleet/worlds.py builds them
 
 
 def known_names(what: str = "controller") -> dict[str, str]:
@@ -169,7 +170,7 @@ def follower_spec(robot: Any) -> FollowerSpec:
     return FollowerSpec(robot.id, robot.a, robot.b, robot.d, dict(robot.controller.params))
 
 
-# --- trajectories and worlds -------------------------------------------------------------
+# --- trajectories -------------------------------------------------------------
 
 
 def make_trajectory(spec: Mapping[str, Any] | None, key: str = "trajectory") -> Trajectory:
@@ -190,28 +191,15 @@ def make_trajectory(spec: Mapping[str, Any] | None, key: str = "trajectory") -> 
     return trajectory
 
 
-def world_factory(spec: Mapping[str, Any] | str | None, key: str = "world"
-                  ) -> Callable[[Any], Any]:
-    """The factory (ScenarioConfig -> WorldBackend) of the scenario's `world`."""
-    if spec is None or isinstance(spec, str):
-        spec = {"kind": spec or "sim"}
-    factory = _resolve("world", spec.get("kind", "sim"), spec.get("entry"), key, None)
-    if factory is None:
-        from sim_world.backend import SimWorld
-
-        return SimWorld
-    return factory
-
-
 # --- the loading step --------------------------------------------------------------------
 
 
 def check_plugins(config: Any) -> None:
-    """Resolve every controller, the head's trajectory and the world of a loaded scenario,
-    and build each follower's law: a PluginError names the first that fails."""
+    """Resolve every controller and the head's trajectory of a loaded scenario, and build
+    each follower's law: a PluginError names the first that fails (the world is checked
+    by the model, fleet/scenario/world_spec.py)."""
     for n, robot in enumerate(config.robots):
         if robot.d is None:
             make_trajectory(robot.trajectory, f"robots[{n}].trajectory")
         else:
             make_law(robot.controller, follower_spec(robot), f"robots[{n}].controller")
-    world_factory(config.raw.get("world"))

@@ -35,7 +35,6 @@ from robots.registry import (
     load_entry,
     make_law,
     make_trajectory,
-    world_factory,
 )
 
 FIXTURES = ROOT / "tests" / "fixtures"
@@ -181,7 +180,7 @@ def test_entry_points_of_the_installed_fixture(plugin_env: dict[str, str]) -> No
     assert law(1.3, 0.2, 0.1, 0.5, 0.0, 0.0, 0.0, 0.0) == pytest.approx(
         paper_factory(SPEC)(1.3, 0.2, 0.1, 0.5, 0.0, 0.0))
     assert make_trajectory({"kind": "demo-circle", "v": 0.3})(5.0) == (0.3, 0.2)
-    assert world_factory("demo-sim").__name__ == "make_world"
+    assert "column-fleet-demo" in known_names("world")["demo-sim"]
     with pytest.raises(PluginError, match="demo-circle"):
         make_trajectory({"kind": "nope"})  # the listing names the installed one
     with pytest.raises(PluginError, match="the factory must return a callable"):

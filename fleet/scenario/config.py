@@ -13,12 +13,14 @@ import operator
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from fleet.faults import FaultPlan
+from fleet.scenario.world_spec import WorldSpec, WorldSpecError, read_world
 from robots.control import Feasibility, theorem1_feasibility, wheel_constraint
 from robots.trajectory import TRAJECTORY_KINDS, create_trajectory
 
@@ -185,6 +187,7 @@ class ScenarioConfig:
     faults: FaultPlan
     can: CanSpec
     raw: dict[str, Any] = field(repr=False)
+    world: WorldSpec = field(default_factory=WorldSpec)  # fleet/scenario/world_spec.py
 
     @property
     def n_ticks(self) -> int:
@@ -215,9 +218,8 @@ class ScenarioConfig:
                        "max_leader_age": self.safety.max_leader_age},
             "faults": copy.deepcopy(self.raw.get("faults") or {}),
             "can": dict(vars(self.can)),
+            "world": self.world.to_mapping(),
             "robots": [_robot_mapping(r) for r in self.robots],
-            # A plugin world, resolved by robots.registry at loading (default: sim_world).
-            **({"world": copy.deepcopy(self.raw["world"])} if "world" in self.raw else {}),
         }
 
 
@@ -406,15 +408,16 @@ def _read_constraint(rd: _Reader, spec: Mapping[str, Any], key: str) -> tuple[fl
 
 def _read_trajectory(rd: _Reader, value: Any, key: str) -> dict[str, Any]:
     spec = dict(rd.mapping(value if value is not None else {"kind": "paper"}, key))
-    if spec.get("kind", "paper") not in TRAJECTORY_KINDS:  # a plugin's, from the registry
-        from robots.registry import PluginError, make_trajectory
-
-        try:
-            make_trajectory(spec, key)
-        except PluginError as exc:
-            raise rd.fail(exc.key, exc.rule) from exc
-        return spec
     kind = spec.get("kind", "paper")
+    if kind not in TRAJECTORY_KINDS:
+        # A plugin's: robots.registry builds it where the CLI loads the scenario.
+        plugins = sorted(ep.name for ep in entry_points(group="column_fleet.trajectories"))
+        if kind == "python" or kind in plugins:
+            return spec
+        raise rd.fail(f"{key}.kind", f"must be one of {', '.join(TRAJECTORY_KINDS)}, an entry "
+                                     f"point in column_fleet.trajectories "
+                                     f"({', '.join(plugins) or 'none installed'}) or python "
+                                     f"with entry: 'module:function', got {kind!r}")
     allowed = {"paper": {"kind"}, "constant": {"kind", "v", "w"},
                "sinusoid": {"kind", "v0", "a_v", "f_v", "phi_v", "w0", "a_w", "f_w", "phi_w"},
                "segments": {"kind", "segments"}}[kind]
@@ -588,7 +591,15 @@ def parse_config(raw: Any, source: str = "<config>", *,
         faults=_read_faults(rd, top.get("faults"), len(robots)),
         can=_read_can(rd, top.get("can"), robots),
         raw=copy.deepcopy(dict(top)),
+        world=_read_world(rd, top.get("world")),
     )
+
+
+def _read_world(rd: _Reader, value: Any) -> WorldSpec:
+    try:
+        return read_world(value)
+    except WorldSpecError as exc:
+        raise rd.fail(exc.key, exc.rule) from exc
 
 
 def load_config(path: str | Path, overrides: Mapping[str, Any] | None = None, *,

@@ -702,7 +702,8 @@ def write_figures(spec: SweepSpec, stats: Sequence[PointStats], fig_dir: Path) -
     if len(spec.keys) == 3:  # one heatmap per value of the first key
         from fleet.sweep_facets import facet_heatmaps
 
-        paths += facet_heatmaps(spec, stats, fig_dir, plt)
+        paths += facet_heatmaps(spec, stats, fig_dir, lambda *a: _heatmap(*a, plt),
+                                format_value, _safe)
     return paths
 
 

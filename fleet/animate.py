@@ -3,7 +3,6 @@ follower's constraint ellipse with its current command (GIF, via matplotlib's Pi
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import matplotlib
@@ -13,32 +12,31 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 
-from fleet.report import load_run  # noqa: E402
+from fleet.runfolder import layout  # noqa: E402
+from fleet.runfolder.reader import read_table  # noqa: E402
+from fleet.runfolder.traces import load_run  # noqa: E402
 
 COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
 
 
 def _commands(run_dir: Path) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """The commands as sent (commands.csv), else the applied ones are used instead."""
-    path = run_dir / "commands.csv"
+    path = run_dir / layout.COMMANDS_FILE
     if not path.exists():
         return {}
-    rows: dict[int, list[tuple[float, float, float]]] = {}
-    with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            try:
-                rows.setdefault(int(row["robot"]), []).append(
-                    (float(row["t"]), float(row["v"]), float(row["w"])))
-            except (ValueError, KeyError, TypeError):
-                continue  # a row cut by a crash
-    return {r: tuple(np.array(c) for c in zip(*v)) for r, v in rows.items()}  # type: ignore
+    table = read_table(path, layout.COMMANDS_COLUMNS)
+    out = {}
+    for robot in np.unique(table["robot"]):
+        sel = table["robot"] == robot
+        out[int(robot)] = (table["t"][sel], table["v"][sel], table["w"][sel])
+    return out
 
 
 def write_animation(run_dir: Path, out: Path | None = None, frames: int = 90,
                     fps: int = 12, dpi: int = 70) -> Path:
     """Write ``figures/column.gif`` of the run in `run_dir`; returns its path."""
     run = load_run(run_dir)
-    out = out or Path(run_dir) / "figures" / "column.gif"
+    out = out or layout.figures_dir(run_dir) / "column.gif"
     out.parent.mkdir(parents=True, exist_ok=True)
     ids = run.robot_ids
     t_all = run.robots[ids[0]].t

@@ -1,17 +1,15 @@
 """Figures of a finished (or interrupted) run, after Section V of the paper (Figs. 5-8).
 
-A run folder holds ``states.csv``, ``errors.csv``, ``config.yaml`` and maybe ``summary.json``.
-Everything here reads those files only, so a run can be re-drawn long after it ended and a run
-stopped with Ctrl+C still gives figures up to its last complete row.
+The run folder is loaded by `fleet.runfolder.traces.load_run` (through the run folder's one
+reader), so a run can be re-drawn long after it ended and a run stopped with Ctrl+C still
+gives figures up to its last complete row.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,17 +20,13 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import yaml  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-STATES_FILE = "states.csv"
-ERRORS_FILE = "errors.csv"
-CONFIG_FILE = "config.yaml"
-SUMMARY_FILE = "summary.json"
-
-STATES_COLUMNS = ("t", "robot", "x", "y", "theta", "v", "w")
-ERRORS_COLUMNS = ("t", "leader", "follower", "x_err", "y_err", "E", "ellipse")
+from fleet.runfolder import layout  # noqa: E402
+from fleet.runfolder.layout import SETTLE_THRESHOLD  # noqa: E402
+from fleet.runfolder.metrics import finite_max  # noqa: E402
+from fleet.runfolder.traces import RunData, load_run  # noqa: E402
 
 FIGURE_NAMES = (
     "fig5_trajectories.png",
@@ -41,251 +35,14 @@ FIGURE_NAMES = (
     "fig8_constraint_ellipses.png",
 )
 
-# Thresholds of summarize_errors: the paper's Fig. 6 shows the errors essentially gone by
-# t = 20 s, and 5 cm is a tenth of a robot length.
-SETTLE_THRESHOLD = 0.05
-LATE_AFTER_S = 20.0
-
 # More points than this per line are invisible at the figure's resolution and only cost time.
 MAX_LINE_POINTS = 4000
 HEADING_ARROWS = 6
 DPI = 110
 
 
-@dataclass(frozen=True)
-class RobotTrace:
-    """Ground truth and applied command of one robot, sorted by time."""
-
-    id: int
-    t: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    theta: np.ndarray
-    v: np.ndarray
-    w: np.ndarray
-
-
-@dataclass(frozen=True)
-class PairTrace:
-    """Formation errors of one leader-follower pair, sorted by time."""
-
-    leader: int
-    follower: int
-    t: np.ndarray
-    x_err: np.ndarray
-    y_err: np.ndarray
-    E: np.ndarray
-    ellipse: np.ndarray
-
-
-@dataclass(frozen=True)
-class RobotLimits:
-    """The elliptic input constraint v^2/a^2 + w^2/b^2 <= 1 and, for followers, d."""
-
-    id: int
-    a: float
-    b: float
-    d: float | None = None
-
-
-@dataclass
-class RunData:
-    """Everything the figures need from one run folder."""
-
-    run_dir: Path
-    name: str
-    config: dict[str, Any]
-    robots: dict[int, RobotTrace]
-    pairs: dict[int, PairTrace]  # keyed by follower id: in a column each follower has one leader
-    limits: dict[int, RobotLimits]
-    summary: dict[str, Any] | None = field(default=None)
-    events: list[dict[str, Any]] = field(default_factory=list)
-
-    @property
-    def robot_ids(self) -> list[int]:
-        return sorted(set(self.robots) | set(self.limits))
-
-    @property
-    def follower_ids(self) -> list[int]:
-        return sorted(self.pairs)
-
-    @property
-    def head_id(self) -> int | None:
-        ids = self.robot_ids
-        leaders_only = [i for i in ids if i not in self.pairs]
-        if leaders_only:
-            return min(leaders_only)
-        return min(ids) if ids else None
-
-
 # --------------------------------------------------------------------------------------------
-# Loading
-
-
-def _read_csv(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray]:
-    """Read the named numeric columns of a CSV file written row by row by a run.
-
-    The last line is dropped unless it ends with a newline: a writer killed mid-row can leave a
-    number cut short that still parses ("1.2" of "1.2e-05"), which would silently lie. A
-    malformed final row is skipped for the same reason; a malformed row elsewhere is an error.
-    """
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: required file is missing")
-    text = path.read_bytes().decode("utf-8", errors="replace")
-    pieces = text.split("\n")
-    if len(pieces) == 1:
-        # Only a header, possibly without its newline: a run stopped before its first tick.
-        lines = pieces
-    else:
-        lines = pieces[:-1]
-    numbered = [(n, line.rstrip("\r")) for n, line in enumerate(lines, start=1)]
-    numbered = [(n, line) for n, line in numbered if line.strip()]
-    if not numbered:
-        raise ValueError(f"{path}: empty file, expected a header line {','.join(columns)}")
-
-    header = [name.strip() for name in numbered[0][1].split(",")]
-    missing = [c for c in columns if c not in header]
-    if missing:
-        raise ValueError(
-            f"{path}: missing column(s) {', '.join(repr(c) for c in missing)} "
-            f"(header is {','.join(header)!r}, expected {','.join(columns)!r})"
-        )
-    index = [header.index(c) for c in columns]
-
-    rows: list[list[float]] = []
-    body = numbered[1:]
-    for position, (line_no, line) in enumerate(body):
-        fields = line.split(",")
-        try:
-            if len(fields) != len(header):
-                raise ValueError(f"{len(fields)} fields, header has {len(header)}")
-            rows.append([float(fields[i]) for i in index])
-        except ValueError as exc:
-            if position == len(body) - 1:
-                break
-            raise ValueError(f"{path}: line {line_no} is malformed ({exc}): {line!r}") from None
-
-    data = np.asarray(rows, dtype=float).reshape(len(rows), len(columns))
-    return {c: data[:, k] for k, c in enumerate(columns)}
-
-
-def _as_ids(path: Path, column: str, values: np.ndarray) -> np.ndarray:
-    ids = np.rint(values)
-    if not np.all(np.isfinite(values)) or np.any(np.abs(ids - values) > 1e-9):
-        raise ValueError(f"{path}: column {column!r} must hold integer robot ids")
-    return ids.astype(int)
-
-
-def _load_config(path: Path) -> tuple[dict[str, Any], dict[int, RobotLimits]]:
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: required file is missing")
-    try:
-        config = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{path}: not valid YAML ({exc})") from None
-    if not isinstance(config, dict):
-        raise ValueError(f"{path}: expected a mapping at top level")
-    robots = config.get("robots")
-    if not isinstance(robots, list) or not robots:
-        raise ValueError(f"{path}: 'robots' must be a non-empty list of mappings")
-
-    limits: dict[int, RobotLimits] = {}
-    for k, entry in enumerate(robots):
-        if not isinstance(entry, dict):
-            raise ValueError(f"{path}: robots[{k}] must be a mapping")
-        for key in ("id", "a", "b"):
-            if key not in entry:
-                raise ValueError(f"{path}: robots[{k}] has no {key!r}")
-        try:
-            rid = int(entry["id"])
-            a = float(entry["a"])
-            b = float(entry["b"])
-            d = float(entry["d"]) if entry.get("d") is not None else None
-        except (TypeError, ValueError):
-            raise ValueError(f"{path}: robots[{k}] has a non-numeric id, a, b or d") from None
-        if not (a > 0 and b > 0 and math.isfinite(a) and math.isfinite(b)):
-            raise ValueError(f"{path}: robots[{k}] needs positive finite a and b")
-        if rid in limits:
-            raise ValueError(f"{path}: robot id {rid} appears twice in 'robots'")
-        limits[rid] = RobotLimits(id=rid, a=a, b=b, d=d)
-    return config, limits
-
-
-def _load_summary(path: Path) -> dict[str, Any] | None:
-    # Written at the end of a run, so an interrupted run may lack it or have half of it.
-    try:
-        summary = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    return summary if isinstance(summary, dict) else None
-
-
-def load_run(run_dir: Path) -> RunData:
-    """Load a run folder; raise FileNotFoundError / ValueError naming the file at fault."""
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise FileNotFoundError(f"{run_dir}: run folder does not exist")
-    config, limits = _load_config(run_dir / CONFIG_FILE)
-
-    states_path = run_dir / STATES_FILE
-    states = _read_csv(states_path, STATES_COLUMNS)
-    robot_col = _as_ids(states_path, "robot", states["robot"])
-    robots: dict[int, RobotTrace] = {}
-    for rid in np.unique(robot_col):
-        sel = np.flatnonzero(robot_col == rid)
-        sel = sel[np.argsort(states["t"][sel], kind="stable")]
-        robots[int(rid)] = RobotTrace(
-            id=int(rid), **{c: states[c][sel] for c in ("t", "x", "y", "theta", "v", "w")}
-        )
-
-    errors_path = run_dir / ERRORS_FILE
-    errors = _read_csv(errors_path, ERRORS_COLUMNS)
-    leader_col = _as_ids(errors_path, "leader", errors["leader"])
-    follower_col = _as_ids(errors_path, "follower", errors["follower"])
-    pairs: dict[int, PairTrace] = {}
-    for fid in np.unique(follower_col):
-        sel = np.flatnonzero(follower_col == fid)
-        leaders = np.unique(leader_col[sel])
-        if len(leaders) != 1:
-            raise ValueError(
-                f"{errors_path}: follower {fid} has several leaders {leaders.tolist()}; "
-                "a column has exactly one"
-            )
-        if int(fid) not in limits:
-            raise ValueError(f"{run_dir / CONFIG_FILE}: no robot with id {fid} (a follower)")
-        sel = sel[np.argsort(errors["t"][sel], kind="stable")]
-        pairs[int(fid)] = PairTrace(
-            leader=int(leaders[0]),
-            follower=int(fid),
-            **{c: errors[c][sel] for c in ("t", "x_err", "y_err", "E", "ellipse")},
-        )
-
-    name = config.get("name")
-    return RunData(
-        run_dir=run_dir,
-        name=str(name) if name is not None else run_dir.name,
-        config=config,
-        robots=robots,
-        pairs=pairs,
-        limits=limits,
-        summary=_load_summary(run_dir / SUMMARY_FILE),
-        events=load_events(run_dir / "events.jsonl"),
-    )
-
-
-def load_events(path: Path) -> list[dict[str, Any]]:
-    """The run's events (faults and what they did); a cut last line is skipped."""
-    if not path.exists():
-        return []
-    events = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            event = json.loads(line)
-        except ValueError:
-            continue
-        if isinstance(event, dict) and isinstance(event.get("t"), (int, float)):
-            events.append(event)
-    return events
+# Events
 
 
 def fault_spans(events: list[dict[str, Any]], t_end: float) -> list[tuple[float, float, str]]:
@@ -307,48 +64,6 @@ def fault_spans(events: list[dict[str, Any]], t_end: float) -> list[tuple[float,
             spans.append((e["t"], e["t"], "world restarted"))
     spans.extend((t, t_end, f"{target} down") for target, t in down.items())
     return spans
-
-
-# --------------------------------------------------------------------------------------------
-# Numbers
-
-
-def _settling_time(t: np.ndarray, e: np.ndarray, threshold: float) -> float | None:
-    """First time from which E stays below threshold up to the end of the data."""
-    below = e < threshold  # NaN counts as not below
-    if len(below) == 0 or not below[-1]:
-        return None
-    above = np.flatnonzero(~below)
-    first = int(above[-1]) + 1 if len(above) else 0
-    return float(t[first])
-
-
-def _nanmax(values: np.ndarray) -> float | None:
-    finite = values[np.isfinite(values)]
-    return float(finite.max()) if len(finite) else None
-
-
-def summarize_errors(run: RunData) -> dict[int, dict[str, Any]]:
-    """Per follower id: leader, final_E, max_E_after_20s, max_ellipse, settling_time.
-
-    settling_time is the first t from which E stays below 0.05 m to the end of the data (None if
-    it never does); max_E_after_20s is None when the run ended before t = 20 s. Values are plain
-    floats so the result can go straight to json.
-    """
-    out: dict[int, dict[str, Any]] = {}
-    for fid in run.follower_ids:
-        pair = run.pairs[fid]
-        late = pair.E[pair.t >= LATE_AFTER_S]
-        out[fid] = {
-            "leader": pair.leader,
-            "samples": len(pair.t),
-            "t_end": float(pair.t[-1]) if len(pair.t) else None,
-            "final_E": float(pair.E[-1]) if len(pair.E) else None,
-            "max_E_after_20s": _nanmax(late),
-            "max_ellipse": _nanmax(pair.ellipse),
-            "settling_time": _settling_time(pair.t, pair.E, SETTLE_THRESHOLD),
-        }
-    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -577,7 +292,7 @@ def _fig8_constraint_ellipses(run: RunData, path: Path) -> Path:
             w_max = max(w_max, float(np.nanmax(np.abs(r.w))))
         else:
             _no_data(ax)
-        worst = _nanmax(run.pairs[fid].ellipse)
+        worst = finite_max(run.pairs[fid].ellipse)
         if worst is not None:
             ax.text(
                 0.03,
@@ -609,7 +324,7 @@ def _fig8_constraint_ellipses(run: RunData, path: Path) -> Path:
 def write_figures(run_dir: Path, out_dir: Path | None = None) -> list[Path]:
     """Draw Figs. 5-8 of a run; write them to out_dir (default run_dir/figures); return paths."""
     run = load_run(Path(run_dir))
-    out = Path(out_dir) if out_dir is not None else run.run_dir / "figures"
+    out = Path(out_dir) if out_dir is not None else layout.figures_dir(run.run_dir)
     out.mkdir(parents=True, exist_ok=True)
     drawers = (
         _fig5_trajectories,

@@ -14,6 +14,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from fleet.wire.ellipse import ellipse_value  # noqa: F401  (3), defined once for every layer
+
 Controller = Callable[[float, float, float, float], tuple[float, float]]
 
 # Relative tolerance for Remark 3's equality case: constraints written as sqrt(2) in one
@@ -38,11 +40,6 @@ def saturation_lambda(x: float) -> float:
 def formation_errors(l_ij: float, psi_ij: float, d_j: float) -> tuple[float, float]:
     """Eqs. (9)-(10): (x_ij, y_ij) = (l cos psi - d_j, l sin psi)."""
     return l_ij * math.cos(psi_ij) - d_j, l_ij * math.sin(psi_ij)
-
-
-def ellipse_value(v: float, w: float, a: float, b: float) -> float:
-    """Left-hand side of the input constraint (3): v^2/a^2 + w^2/b^2 (<= 1 is admissible)."""
-    return (v / a) ** 2 + (w / b) ** 2
 
 
 def feedforward(v_i: float, beta_ij: float, d_j: float) -> tuple[float, float]:

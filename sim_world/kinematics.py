@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from fleet.wire.ellipse import ellipse_value
+
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
     """Wrap to [-pi, pi)."""
@@ -72,9 +74,8 @@ def noisy_measurements(
     return l_ij, wrap_angle(true[1] + draws[:, 1]), wrap_angle(true[2] + draws[:, 2])
 
 
-def ellipse_values(v: np.ndarray, w: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """v^2/a^2 + w^2/b^2 per robot, the left-hand side of (3)."""
-    return (v / a) ** 2 + (w / b) ** 2
+# v^2/a^2 + w^2/b^2 per robot, the left-hand side of (3): the one definition, on arrays.
+ellipse_values = ellipse_value
 
 
 def saturate_to_ellipse(

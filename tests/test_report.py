@@ -10,12 +10,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from fleet.report import (
-    FIGURE_NAMES,
-    load_run,
-    summarize_errors,
-    write_figures,
-)
+from fleet.report import FIGURE_NAMES, write_figures
+from fleet.runfolder.traces import load_run, summarize_errors
 
 A = math.sqrt(2.0)
 B = math.sqrt(32.0)

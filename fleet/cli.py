@@ -3,16 +3,21 @@
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import logging
 import os
-import signal
 import sys
 from pathlib import Path
 from typing import Any
 
-from fleet.node.session import SessionOptions, robot_options, world_options
+from fleet.node.session import (
+    SessionOptions,
+    add_run_id_argument,
+    add_zenoh_arguments,
+    options_from_args,
+    robot_options,
+    world_options,
+)
 from fleet.scenario.config import ConfigError, ScenarioConfig, load_config
 
 EXIT_CONFIG = 2
@@ -43,12 +48,8 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
 
 
 def _zenoh_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--mode", choices=("peer", "client"), help="Zenoh mode")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="Zenoh endpoint to connect to (repeatable)")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="Zenoh endpoint to listen on (repeatable)")
-    p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file")
+    add_zenoh_arguments(p)
+    add_run_id_argument(p)
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -76,22 +77,17 @@ def _session_options(args: argparse.Namespace, config: ScenarioConfig,
     """The CLI's network options, else the scenario's; `own_config` is the process's own
     Zenoh config in the scenario (its credentials), before the shared one."""
     z = config.zenoh
-    return SessionOptions(
-        mode=args.mode or ("peer" if z.mode == "auto" else z.mode),
-        connect=tuple(args.connect) or z.connect,
-        listen=tuple(args.listen) or z.listen,
-        config_file=args.zenoh_config or own_config or z.config_file,
-    )
+    return options_from_args(args, SessionOptions(
+        mode="peer" if z.mode == "auto" else z.mode, connect=z.connect, listen=z.listen,
+        config_file=own_config or z.config_file))
 
 
 def _die_with_parent() -> None:
     """A process started by `fleet run` ends when its parent does: no orphans (Linux)."""
+    from fleet.node.children import die_with_parent
+
     parent = os.environ.get("FLEET_PARENT_PID")
-    if not parent or not sys.platform.startswith("linux"):
-        return
-    pr_set_pdeathsig = 1
-    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
-    if os.getppid() != int(parent):  # the parent died before prctl took effect
+    if parent and not die_with_parent(int(parent)):
         sys.exit(1)
 
 
@@ -199,7 +195,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     run_dir = Path(args.run)
     if run_dir.suffix == ".mcap":
-        from fleet.mcap.record import report_from_mcap
+        from fleet.report import report_from_mcap
 
         run_dir, figures = report_from_mcap(run_dir)
         print(f"rebuilt from the recording alone: {run_dir}")
@@ -318,7 +314,6 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("world", help="run the world process by hand")
     _scenario_args(p)
     _zenoh_args(p)
-    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
     p.add_argument("--out", default="runs/world", help="run folder")
     p.add_argument("--progress", action="store_true", help="JSON progress lines on stdout")
     p.add_argument("--startup-timeout", type=float, default=60.0,
@@ -331,7 +326,6 @@ def build_parser() -> argparse.ArgumentParser:
                                        "wheel frames to a python-can bus")
     _scenario_args(p)
     _zenoh_args(p)
-    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
     p.add_argument("--out", default="runs/gateway", help="run folder")
     p.add_argument("--readings", required=True,
                    help="CSV t,robot,l,psi,beta: the scripted reading source")
@@ -348,7 +342,6 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(p)
     _zenoh_args(p)
     p.add_argument("--id", type=int, required=True, help="robot id, 1 = the head")
-    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
     p.add_argument("--startup-timeout", type=float, default=60.0,
                    help="s to wait for the world (and the follower) to subscribe")
     p.set_defaults(func=cmd_robot)
@@ -358,7 +351,6 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(p)
     _zenoh_args(p)
     p.add_argument("--id", type=int, required=True, help="the robot whose frames to bridge")
-    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
     p.add_argument("--interface", default="socketcan",
                    help="python-can interface: socketcan, virtual, udp_multicast, ...")
     p.add_argument("--channel", default="can0", help="python-can channel, e.g. can0")
@@ -379,7 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("status", help="the live processes of a run and the world's view")
     p.add_argument("run", nargs="?", help="run folder of `fleet run` (has run.json)")
-    p.add_argument("--run-id", help="the run's id (default: from the run folder)")
+    add_run_id_argument(p, default=None, help="the run's id (default: from the run folder)")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="the world's or the router's endpoint (default: from the run folder)")
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config (credentials)")

@@ -18,7 +18,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from fleet.scenario.config import ScenarioConfig, load_config
+from fleet.runfolder import layout
+from fleet.runfolder.metrics import ellipse_value, max_over_pairs
+from fleet.runfolder.reader import read_dicts, read_scenario, read_summary, read_table
+from fleet.scenario.config import ScenarioConfig
 from robots.control import CONTROLLERS
 
 
@@ -35,30 +38,29 @@ def wheel_limits(config: ScenarioConfig) -> dict[int, tuple[float, float]]:
 
 def analyse_run(run_dir: Path, config: ScenarioConfig) -> dict[str, Any]:
     """The comparison's numbers for one finished run folder."""
-    summary = json.loads((run_dir / "summary.json").read_text())
+    summary = read_summary(run_dir, strict=True)
+    if summary is None:
+        raise FileNotFoundError(f"{run_dir / layout.SUMMARY_FILE}: required file is missing")
     limits = wheel_limits(config)
     spec = {r.id: r for r in config.robots}
     peaks: dict[int, float] = {}
     violations: dict[int, int] = {}
-    with open(run_dir / "commands.csv", newline="") as f:
-        for row in csv.DictReader(f):
-            robot, v, w = int(row["robot"]), float(row["v"]), float(row["w"])
-            big_v, track = limits[robot]
-            wheel = max(abs(v - w * track / 2), abs(v + w * track / 2)) / big_v
-            peaks[robot] = max(peaks.get(robot, 0.0), wheel)
-            if (v / spec[robot].a) ** 2 + (w / spec[robot].b) ** 2 > 1.0 + 1e-12:
-                violations[robot] = violations.get(robot, 0) + 1
-    pairs = summary["pairs"]
+    for row in read_dicts(run_dir / layout.COMMANDS_FILE, ("robot", "v", "w")):
+        robot, v, w = int(row["robot"]), float(row["v"]), float(row["w"])
+        big_v, track = limits[robot]
+        wheel = max(abs(v - w * track / 2), abs(v + w * track / 2)) / big_v
+        peaks[robot] = max(peaks.get(robot, 0.0), wheel)
+        if ellipse_value(v, w, spec[robot].a, spec[robot].b) > 1.0 + 1e-12:
+            violations[robot] = violations.get(robot, 0) + 1
+    pairs = summary[layout.PAIRS]
     return {
-        "outcome": summary["outcome"],
-        "final_E": max(p["final_E"] for p in pairs.values()),
-        "max_E_after_20s": max(p["max_E_after_20s"] for p in pairs.values()),
-        "settling_time": None if any(p["settling_time_E_below_0.05"] is None
-                                     for p in pairs.values())
-        else max(p["settling_time_E_below_0.05"] for p in pairs.values()),
-        "max_ellipse": max(p["max_ellipse"] for p in pairs.values()),
+        "outcome": summary[layout.OUTCOME],
+        "final_E": max_over_pairs(pairs, layout.FINAL_E),
+        "max_E_after_20s": max_over_pairs(pairs, layout.MAX_E_LATE),
+        "settling_time": max_over_pairs(pairs, layout.SETTLING_TIME),
+        "max_ellipse": max_over_pairs(pairs, layout.MAX_ELLIPSE),
         "ticks_outside_ellipse": sum(violations.values()),
-        "saturations": sum(summary["world"]["saturations"].values()),
+        "saturations": sum(summary[layout.WORLD][layout.SATURATIONS].values()),
         "max_wheel_speed_over_V": max(peaks[r.id] for r in config.robots[1:]),
         "pairs": pairs,
     }
@@ -82,17 +84,17 @@ def run_compare(config_path: str, controllers: Sequence[str], out_dir: Path, *,
         if show_progress:
             print(f"running {name} ...", file=sys.stderr, flush=True)
         result = subprocess.run(args, capture_output=True, text=True)
-        if not (run_dir / "summary.json").exists():
+        if not (run_dir / layout.SUMMARY_FILE).exists():
             rows.append({"controller": name, "error": result.stderr.strip()[-500:]})
             continue
-        config = load_config(run_dir / "config.yaml")
+        config = read_scenario(run_dir)
         rows.append({"controller": name, "run": str(run_dir), **analyse_run(run_dir, config)})
     table = out_dir / "compare.csv"
     columns = ["controller", "outcome", "final_E", "max_E_after_20s", "settling_time",
                "max_ellipse", "ticks_outside_ellipse", "saturations",
                "max_wheel_speed_over_V", "error"]
     with open(table, "w", newline="") as f:
-        writer = csv.DictWriter(f, columns, extrasaction="ignore")
+        writer = csv.DictWriter(f, columns, extrasaction="ignore", lineterminator="\n")
         writer.writeheader()
         writer.writerows(rows)
     (out_dir / "compare.json").write_text(json.dumps(rows, indent=2))
@@ -111,20 +113,18 @@ def _figure(rows: list[dict[str, Any]], path: Path) -> Path:
                              squeeze=False, layout="constrained")
     for n, row in enumerate(ok):
         run_dir = Path(row["run"])
-        with open(run_dir / "errors.csv", newline="") as f:
-            errors = list(csv.DictReader(f))
-        with open(run_dir / "commands.csv", newline="") as f:
-            commands = list(csv.DictReader(f))
-        config = load_config(run_dir / "config.yaml")
+        errors = read_table(run_dir / layout.ERRORS_FILE, ("t", "follower", "E"))
+        commands = read_table(run_dir / layout.COMMANDS_FILE, ("robot", "v", "w"))
+        config = read_scenario(run_dir)
         top, bottom = axes[0][n], axes[1][n]
-        for follower in sorted({e["follower"] for e in errors}):
-            t = np.array([float(e["t"]) for e in errors if e["follower"] == follower])
-            e = np.array([float(e["E"]) for e in errors if e["follower"] == follower])
-            top.semilogy(t, np.maximum(e, 1e-12), label=f"E{int(follower) - 1}{follower}")
-            robot = config.robot(int(follower))
-            v = [float(c["v"]) for c in commands if c["robot"] == follower]
-            w = [float(c["w"]) for c in commands if c["robot"] == follower]
-            bottom.plot(v, w, lw=0.8, label=f"R{follower} as sent")
+        for follower in sorted({int(f) for f in errors["follower"]}):
+            mine = errors["follower"] == follower
+            top.semilogy(errors["t"][mine], np.maximum(errors["E"][mine], 1e-12),
+                         label=f"E{follower - 1}{follower}")
+            robot = config.robot(follower)
+            sent = commands["robot"] == follower
+            bottom.plot(commands["v"][sent], commands["w"][sent], lw=0.8,
+                        label=f"R{follower} as sent")
             angle = np.linspace(0, 2 * np.pi, 200)
             bottom.plot(robot.a * np.cos(angle), robot.b * np.sin(angle), "k--", lw=0.8)
         top.set_title(f"{row['controller']}: final E {row['final_E']:.2g} m\n"

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from fleet.node.children import fleet_argv, start_child
 from fleet.node.session import free_loopback_port
 from fleet.scenario.config import AUTO_ROUTER_ABOVE, ScenarioConfig
 
@@ -78,8 +79,8 @@ class Fleet:
     def start(self, name: str, args: Sequence[str], stdout: int | None = None) -> Child:
         log_path = self.out_dir / "logs" / f"{name}.log"
         log_file = open(log_path, "ab")  # a restarted process continues its log
-        process = subprocess.Popen(
-            [sys.executable, "-m", "fleet", *args], stdin=subprocess.DEVNULL,
+        process = start_child(
+            fleet_argv(*args), stdin=subprocess.DEVNULL,
             stdout=stdout if stdout is not None else log_file, stderr=log_file,
             env=_child_env())
         child = Child(name, process, log_path, log_file)
@@ -213,7 +214,7 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     summary_path = out_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
     if recorder is not None:
-        from fleet.mcap.record import record_run_folder
+        from fleet.mcap.rebuild import record_run_folder
 
         record_run_folder(out_dir, out_dir / "run.mcap")
     failures = fleet.failures(scheduled)

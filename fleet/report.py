@@ -23,6 +23,7 @@ import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
+from fleet.mcap.rebuild import csvs_from_mcap  # noqa: E402
 from fleet.runfolder import layout  # noqa: E402
 from fleet.runfolder.layout import SETTLE_THRESHOLD  # noqa: E402
 from fleet.runfolder.metrics import finite_max  # noqa: E402
@@ -333,3 +334,15 @@ def write_figures(run_dir: Path, out_dir: Path | None = None) -> list[Path]:
         _fig8_constraint_ellipses,
     )
     return [draw(run, out / name) for draw, name in zip(drawers, FIGURE_NAMES, strict=True)]
+
+
+def report_from_mcap(mcap_path: Path | str, out_dir: Path | str | None = None
+                     ) -> tuple[Path, list[Path]]:
+    """`fleet report RUN.mcap`: rebuild the run folder beside the recording (default
+    ``RUN.run/``) and draw its figures there. Returns (folder, figures)."""
+    mcap_path = Path(mcap_path)
+    folder = Path(out_dir) if out_dir is not None else mcap_path.with_suffix(".run")
+    csvs_from_mcap(mcap_path, folder)
+    return folder, write_figures(folder)
+
+

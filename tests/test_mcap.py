@@ -17,8 +17,10 @@ import zenoh
 from fleet_helpers import PAPER, ROOT, fleet_cmd, kill_all, wait_until
 from mcap.reader import make_reader
 
-from fleet.mcap.record import csvs_from_mcap, read_mcap, record_run_folder, report_from_mcap
+from fleet.mcap.format import read_mcap
+from fleet.mcap.rebuild import csvs_from_mcap, record_run_folder
 from fleet.node.session import SessionOptions, free_loopback_port, make_config
+from fleet.report import report_from_mcap
 from fleet.wire.contract import Keys, decode_command, decode_control, decode_sensor, decode_stats
 
 RUN_ID = "mcaptest"
@@ -247,7 +249,7 @@ def test_json_view_is_strict_json_and_keeps_the_bytes() -> None:
 
     import msgpack
 
-    from fleet.mcap.record import json_view, schema_name_for
+    from fleet.mcap.format import json_view, schema_name_for
 
     key = Keys(RUN_ID).command(2)
     payload = msgpack.packb({"schema": 1, "tick": 3, "t": float("nan"), "blob": b"\x00\x01",

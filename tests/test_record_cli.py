@@ -6,7 +6,7 @@ from pathlib import Path
 
 from fleet_helpers import PAPER, run_fleet
 
-from fleet.mcap.record import message_counts, read_mcap
+from fleet.mcap.format import message_counts, read_mcap
 from fleet.wire.contract import decode_command, decode_sensor
 
 

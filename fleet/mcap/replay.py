@@ -1,6 +1,6 @@
 """`fleet replay`: publish a recorded run's Zenoh messages again, byte for byte, at their pace.
 
-Every Zenoh put (and delete) of an MCAP recording (`fleet.mcap.record`) is published again
+Every Zenoh put (and delete) of an MCAP recording (`fleet record`) is published again
 with its ORIGINAL msgpack bytes, on its recorded key or, with `run_id`, on the same key under
 ``fleet/<run_id>/...``. The pace follows the recorded receive times (`speed` 1), N times
 faster (`speed` N) or as fast as possible (`speed` 0). Liveliness changes are not replayed:
@@ -20,22 +20,22 @@ import contextlib
 import logging
 import math
 import queue
-import signal
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import zenoh
 
-from fleet.mcap.record import (
-    SOURCE_DELETE,
-    ZENOH_SOURCES,
-    Record,
+from fleet.mcap.format import SOURCE_DELETE, ZENOH_SOURCES, Record, iter_records
+from fleet.node.session import (
+    SessionOptions,
+    add_run_id_argument,
     add_zenoh_arguments,
-    iter_records,
-    session_options_from_args,
+    make_config,
+    options_from_args,
 )
-from fleet.node.session import SessionOptions, make_config
+from fleet.node.stop import install_stop_handlers
+from fleet.node.wait import get_until
 from fleet.wire.contract import ROOT, Keys
 
 log = logging.getLogger("fleet.mcap.replay")
@@ -61,16 +61,6 @@ def load(mcap_path: Path | str, run_id: str | None = None) -> list[tuple[str, st
     return out
 
 
-def _install_stop_handlers(inbox: queue.SimpleQueue) -> None:
-    """SIGINT/SIGTERM put a stop item in the inbox (SimpleQueue.put is signal-safe)."""
-
-    def handler(signum: int, _frame: object) -> None:
-        inbox.put(("stop", signal.Signals(signum).name))
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, handler)
-
-
 def main(mcap_path: Path | str, options: SessionOptions, *, run_id: str | None = None,
          speed: float = 1.0, handle_signals: bool = True, match_timeout: float = 10.0,
          ready: Callable[[], None] | None = None, linger: float = LINGER_S) -> int:
@@ -82,7 +72,8 @@ def main(mcap_path: Path | str, options: SessionOptions, *, run_id: str | None =
     messages = load(mcap_path, run_id)
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     if handle_signals:
-        _install_stop_handlers(inbox)
+        # SimpleQueue.put is reentrant: safe from a signal handler.
+        install_stop_handlers(lambda name: inbox.put(("stop", name)))
     if not messages:
         log.warning("%s: no Zenoh message recorded: nothing to replay", mcap_path)
         return EXIT_OK
@@ -134,13 +125,10 @@ def _wait_matches(inbox: queue.SimpleQueue, matched: set[str], wanted: set[str],
     None on a stop signal."""
     deadline = time.monotonic() + timeout
     while not matched >= wanted:
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
+        item = get_until(inbox, deadline)
+        if item is None:
             return False
-        try:
-            kind, key = inbox.get(timeout=remaining)
-        except queue.Empty:
-            continue
+        kind, key = item
         if kind == "stop":
             return None
         (matched.add if kind == "matched" else matched.discard)(key)
@@ -151,12 +139,10 @@ def _sleep(inbox: queue.SimpleQueue, seconds: float) -> bool:
     """Wait `seconds` while still hearing a stop signal; False if one came."""
     deadline = time.monotonic() + seconds
     while True:
-        remaining = deadline - time.monotonic()
-        try:
-            kind, _ = inbox.get(timeout=remaining) if remaining > 0 else inbox.get_nowait()
-        except queue.Empty:
+        item = get_until(inbox, deadline)
+        if item is None:
             return True
-        if kind == "stop":
+        if item[0] == "stop":
             return False
 
 
@@ -183,20 +169,18 @@ def _publish_all(inbox: queue.SimpleQueue, publishers: dict[str, zenoh.Publisher
 # --- command line ---------------------------------------------------------------------------
 
 
-def add_arguments(parser: argparse.ArgumentParser, *, zenoh_options: bool = True) -> None:
-    """`fleet replay`'s options. Pass zenoh_options=False if the caller adds its own
-    --mode/--connect/--listen/--zenoh-config (the names `run_from_args` reads)."""
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """`fleet replay`'s options, with the shared Zenoh option group and --run-id."""
     parser.add_argument("mcap", type=Path, help="the recording, e.g. runs/x/run.mcap")
-    parser.add_argument("--run-id", default=None,
+    add_run_id_argument(parser, default=None,
                         help="publish under fleet/<run-id>/... (default: the recorded keys)")
     parser.add_argument("--speed", type=float, default=1.0,
                         help="1 = recorded pace, N = N times faster, 0 = as fast as possible")
     parser.add_argument("--match-timeout", type=float, default=10.0,
                         help="s to wait for subscribers before the first message")
-    if zenoh_options:
-        add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser)
 
 
 def run_from_args(args: argparse.Namespace) -> int:
-    return main(args.mcap, session_options_from_args(args), run_id=args.run_id,
+    return main(args.mcap, options_from_args(args), run_id=args.run_id,
                 speed=args.speed, match_timeout=args.match_timeout)

@@ -8,6 +8,7 @@ robots directly (a leader's velocity goes straight to its follower).
 
 from __future__ import annotations
 
+import argparse
 import json
 import socket
 from dataclasses import dataclass
@@ -26,6 +27,38 @@ class SessionOptions:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     config_file: str | None = None
+
+
+ZENOH_MODES = ("peer", "client")
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    """The Zenoh option group every process shares: --mode, --connect, --listen,
+    --zenoh-config. No defaults here: `options_from_args` (or the scenario) fills them."""
+    parser.add_argument("--mode", choices=ZENOH_MODES,
+                        help="Zenoh mode (default: the scenario's, else peer)")
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help="Zenoh endpoint to connect to (repeatable)")
+    parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                        help="Zenoh endpoint to listen on (repeatable)")
+    parser.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file")
+
+
+def options_from_args(args: argparse.Namespace, fallback: SessionOptions = SessionOptions()
+                      ) -> SessionOptions:
+    """The options the user gave (`add_zenoh_arguments`), each else `fallback`'s."""
+    return SessionOptions(mode=args.mode or fallback.mode,
+                          connect=tuple(args.connect) or fallback.connect,
+                          listen=tuple(args.listen) or fallback.listen,
+                          config_file=args.zenoh_config or fallback.config_file)
+
+
+def add_run_id_argument(parser: argparse.ArgumentParser, *, default: str | None = "default",
+                        required: bool = False,
+                        help: str = "the run's key prefix fleet/<run-id>") -> None:
+    """--run-id: which run's keys ``fleet/<run-id>/...`` a process works on."""
+    parser.add_argument("--run-id", default=None if required else default,
+                        required=required, help=help)
 
 
 def free_loopback_port() -> int:

@@ -87,6 +87,39 @@ def read_table(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray]:
     return {c: data[:, k] for k, c in enumerate(columns)}
 
 
+def csv_lines(path: Path) -> tuple[str, list[str], str]:
+    """(header line, data lines, unterminated tail) of a CSV, every line with its own
+    terminator, so that joining them gives the file back exactly (the MCAP copy)."""
+    lines = Path(path).read_bytes().decode("utf-8").splitlines(keepends=True)
+    tail = lines.pop() if lines and not lines[-1].endswith(("\n", "\r")) else ""
+    header = lines.pop(0) if lines else ""
+    return header, lines, tail
+
+
+def header_names(header_line: str) -> list[str]:
+    return next(csv.reader([header_line.rstrip("\r\n")]), [])
+
+
+def typed_fields(names: Sequence[str], line: str) -> dict[str, int | float | None]:
+    """One CSV line as typed values (ids int, the rest float, a non-finite or unreadable
+    value None); {} if the line does not have one field per name."""
+    try:
+        fields = next(csv.reader([line]))
+    except (csv.Error, StopIteration):
+        return {}
+    if len(fields) != len(names):
+        return {}
+    out: dict[str, int | float | None] = {}
+    for name, text in zip(names, fields):
+        value: int | float | None
+        try:
+            value = int(text) if name in layout.ID_COLUMNS else float(text)
+        except ValueError:
+            value = None
+        out[name] = value if not isinstance(value, float) or math.isfinite(value) else None
+    return out
+
+
 def as_ids(path: Path, column: str, values: np.ndarray) -> np.ndarray:
     """A float column of robot ids as ints; ValueError naming the file if one is not."""
     ids = np.rint(values)

@@ -1,0 +1,37 @@
+"""Stop on SIGINT/SIGTERM: the one way a fleet process hears that it should end."""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Callable, Sequence
+from typing import NoReturn
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def install_stop_handlers(callback: Callable[[str], object],
+                          signals: Sequence[signal.Signals] = STOP_SIGNALS
+                          ) -> Callable[[], None]:
+    """Call `callback(signal name)` on each of `signals` (both by default, explicitly: a
+    shell starting us in the background leaves SIGINT ignored). Returns a function that
+    puts the previous handlers back. Only the main thread can handle signals: from another
+    thread this does nothing (and so does the function returned)."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def handler(signum: int, _frame: object) -> None:
+        callback(signal.Signals(signum).name)
+
+    previous = {sig: signal.signal(sig, handler) for sig in signals}
+
+    def restore() -> None:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+    return restore
+
+
+def interrupt(_signal_name: str = "") -> NoReturn:
+    """A stop callback for a main loop that unwinds on KeyboardInterrupt, as on Ctrl+C."""
+    raise KeyboardInterrupt

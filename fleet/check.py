@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from fleet.runfolder.layout import SETTLE_THRESHOLD  # the run summary's level
+from fleet.runfolder.metrics import settling_time as _settling_time
 from fleet.scenario.config import ScenarioConfig, load_config
 from robots.control import (
     EQUALITY_RTOL,
@@ -33,7 +35,6 @@ from robots.control import (
 from robots.trajectory import create_trajectory
 from sim_world.kinematics import relative_measurements, saturate_to_ellipse, unicycle_step
 
-SETTLE_THRESHOLD = 0.05  # m, the same level as the run's summary (fleet.report)
 # Controllers whose commands are proven to stay inside (3) when Theorem 1 holds; a predicted
 # excursion for them is a bug or a broken hypothesis, for the others it is expected.
 ELLIPSE_RESPECTING = ("paper", "sign")
@@ -160,15 +161,6 @@ def _check_head(config: ScenarioConfig) -> tuple[HeadCheck, list[Violation]]:
 
 
 # --- (c) ---------------------------------------------------------------------------------
-
-
-def _settling_time(t: np.ndarray, e: np.ndarray, threshold: float) -> float | None:
-    """First t from which E stays below threshold to the end (as fleet.report computes it)."""
-    below = e < threshold  # NaN counts as not below
-    if len(below) == 0 or not below[-1]:
-        return None
-    above = np.flatnonzero(~below)
-    return float(t[int(above[-1]) + 1 if len(above) else 0])
 
 
 def _simulate(config: ScenarioConfig) -> tuple[list[FollowerPrediction], int]:

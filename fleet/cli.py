@@ -379,12 +379,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_status)
 
-    from fleet import sweep
+    from fleet import sweep_runner
 
     p = sub.add_parser("sweep", help="a grid of runs over any config keys (faults, noise, "
                                      "...) x seeds, in parallel: a table and plots")
-    sweep.add_arguments(p)
-    p.set_defaults(func=sweep.run_from_args)
+    sweep_runner.add_arguments(p)
+    p.set_defaults(func=sweep_runner.run_from_args)
 
     p = sub.add_parser("compare", help="run one scenario with several controllers: a table "
                                        "and a figure side by side")

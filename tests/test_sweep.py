@@ -15,7 +15,8 @@ import yaml
 from fleet_helpers import PAPER, ROOT, children_of, is_running, kill_all, read_rows, wait_until
 
 from fleet.scenario.config import ConfigError
-from fleet.sweep import FIXED_COLUMNS, load_sweep, main
+from fleet.sweep import FIXED_COLUMNS, load_sweep
+from fleet.sweep_runner import main
 
 LOSS = "faults.links[0].loss"
 DELAY = "faults.links[0].delay"
@@ -94,7 +95,7 @@ def test_a_broken_grid_point_is_a_row_with_its_error(tmp_path: Path) -> None:
 def test_ctrl_c_stops_every_run_and_keeps_the_finished_rows(tmp_path: Path) -> None:
     path = write_sweep(tmp_path, {LOSS: [0.0, 0.3]}, duration=60.0)
     out = tmp_path / "out"
-    sweep = subprocess.Popen([sys.executable, "-m", "fleet.sweep", str(path), "--out", str(out),
+    sweep = subprocess.Popen([sys.executable, "-m", "fleet", "sweep", str(path), "--out", str(out),
                               "--quiet"], cwd=ROOT, stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
     descendants: set[int] = set()

@@ -194,7 +194,9 @@ def json_view(schema_name: str, payload: bytes) -> dict[str, Any]:
 
 def sim_time_ns(view: dict[str, Any]) -> int | None:
     t = view.get("t")
-    if type(t) in (int, float) and math.isfinite(t) and 0 <= t < 1e9:
+    # Not a bool, although a bool is an int: a broken sender's True is no time.
+    if isinstance(t, (int, float)) and type(t) is not bool and math.isfinite(t) \
+            and 0 <= t < 1e9:
         return int(round(t * 1e9))
     return None
 

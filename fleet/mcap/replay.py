@@ -95,7 +95,8 @@ def main(mcap_path: Path | str, options: SessionOptions, *, run_id: str | None =
                 key, congestion_control=zenoh.CongestionControl.BLOCK,
                 reliability=zenoh.Reliability.RELIABLE))
             enter(pub.declare_matching_listener(on_match(key)))
-            if pub.matching_status.matching:
+            # zenoh's stub types matching_status as bool; 1.x returns a MatchingStatus.
+            if pub.matching_status.matching:  # type: ignore[attr-defined]
                 matched.add(key)
             publishers[key] = pub
         if ready is not None:

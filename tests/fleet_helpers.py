@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -12,6 +13,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "configs" / "paper.yaml"
+PAPER_CAN = ROOT / "configs" / "paper_can.yaml"
 
 
 def fleet_cmd(*args: str) -> list[str]:
@@ -107,3 +109,8 @@ def stop_processes(procs: list[subprocess.Popen], grace: float = 10.0) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=5)
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    """One JSON object a line (events.jsonl)."""
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]

@@ -56,10 +56,10 @@ def analyse_run(run_dir: Path, config: ScenarioConfig) -> dict[str, Any]:
             violations[robot] = violations.get(robot, 0) + 1
     achieved = 0.0  # the ellipse value of (v, w) as the world applied it
     for row in read_dicts(run_dir / layout.STATES_FILE, ("robot", "v", "w")):
-        robot = spec[int(row["robot"])]
-        if robot.d is not None:
+        follower = spec[int(row["robot"])]
+        if follower.d is not None:
             achieved = max(achieved, ellipse_value(float(row["v"]), float(row["w"]),
-                                                   robot.a, robot.b))
+                                                   follower.a, follower.b))
     pairs = summary[layout.PAIRS]
     return {
         "outcome": summary[layout.OUTCOME],

@@ -1,5 +1,5 @@
 """The run's summary figures, each computed in one place: the settling time, the statistics
-of a pair's E, and the ellipse value of a command (from `fleet.wire.ellipse`, its one
+of a pair's E, and the ellipse value of a command (from `fleet.scenario.constraints`, its one
 definition, re-exported for the layers that read the run folder).
 
 The world writes them tick by tick (`PairStats`, fed by `fleet.runfolder.writer`); the
@@ -18,7 +18,7 @@ import numpy as np
 
 from fleet.runfolder import layout
 from fleet.runfolder.layout import LATE_WINDOW_START, SETTLE_THRESHOLD
-from fleet.wire.ellipse import ellipse_value
+from fleet.scenario.constraints import ellipse_value
 
 __all__ = ["PairStats", "Settling", "ellipse_value", "finite_max", "max_over_pairs",
            "pair_figures", "settling_time"]

@@ -28,6 +28,7 @@ from collections.abc import Callable
 
 import zenoh
 
+from fleet.node.freshness import ReceiveGuard
 from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters, OutLink
 from fleet.node.session import SessionOptions, make_config
@@ -43,6 +44,7 @@ from fleet.wire.contract import (
     can_rx_link,
     can_tx_link,
     command_link,
+    control_link,
     decode_can,
     decode_command,
     decode_control,
@@ -103,6 +105,7 @@ class RobotNode:
         self.serving = False  # alive: data is handled as it arrives
         self.last_heard = time.monotonic()
         self.axis_errors: dict[int, int] = {}  # node id -> last axis_error of its heartbeat
+        self.guard = ReceiveGuard(config, log)  # issue 15: tick/t against our clock
 
     # --- computing -----------------------------------------------------------------------
 
@@ -130,6 +133,8 @@ class RobotNode:
         self._publish(tick, t, v, w)
 
     def _publish(self, tick: int, t: float, v: float, w: float) -> None:
+        if self.done:  # the stop has begun: the publishers may be undeclared already
+            return
         command = Command(tick, t, v, w)
         if self.has_follower:  # first down the column: the follower waits on it
             self.lead_out.send(command, t, lambda due: encode_command(
@@ -227,11 +232,14 @@ class RobotNode:
                 # leader velocity. Later ticks follow the world's `lead_expected`.
                 self.abandoned_ticks |= set(self.sensor_buffer)
                 self._try_lockstep()
+        elif kind == "unmatched" and key == "world" and self.config.clock == "lockstep":
+            self._on_silence(world_gone=True)  # lockstep: the token says so, not wall time
         elif kind == "control":
             try:
-                decode_control(key, payload)
+                self.guard.check_control(key, decode_control(key, payload).tick)
             except MessageError as exc:
-                log.warning("dropped invalid control: %s", exc)
+                self.counters.add(control_link(self.id), "invalid")
+                self.guard.refused("invalid control", exc)
                 return
             log.info("robot %d: the world ended the run", self.id)
             self.done = True
@@ -248,10 +256,11 @@ class RobotNode:
         link = sensor_link(self.id)
         try:
             msg = decode_sensor(key, payload)
+            self.guard.check(key, msg.tick, msg.t, msg.readings, self.reading, advance=True)
         except MessageError as exc:
             self.counters.add(link, "invalid")
             self.last_error = str(exc)
-            log.warning("dropped invalid reading: %s", exc)
+            self.guard.refused("invalid reading", exc)
             return
         self.counters.add(link, "received", len(msg.readings))
         if self.stopped_for_silence:
@@ -271,10 +280,11 @@ class RobotNode:
         link = lead_link(self.leader, self.id)
         try:
             msg = decode_command(key, payload)
+            self.guard.check(key, msg.tick, msg.t, msg.commands, self.leader_cmd)
         except MessageError as exc:
             self.counters.add(link, "invalid")
             self.last_error = str(exc)
-            log.warning("dropped invalid leader velocity: %s", exc)
+            self.guard.refused("invalid leader velocity", exc)
             return
         self.counters.add(link, "received", len(msg.commands))
         fresh = newest(msg.commands)
@@ -294,7 +304,7 @@ class RobotNode:
             msg = decode_can(key, payload)
         except MessageError as exc:
             self.counters.add(link, "invalid")
-            log.warning("dropped invalid driver frames: %s", exc)
+            self.guard.refused("invalid driver frames", exc)
             return
         for raw in msg.frames:
             try:
@@ -312,11 +322,15 @@ class RobotNode:
                                 frame.signals["Axis_State"], msg.t)
                 self.axis_errors[frame.node_id] = error
 
-    def _on_silence(self) -> None:
-        """No message for max_reading_age of wall time: command a stop, once, and say so."""
+    def _on_silence(self, world_gone: bool = False) -> None:
+        """No message for max_reading_age of wall time (realtime), or the world's token
+        gone (lockstep, which never depends on wall time): command a stop, once, say so."""
+        if self.done or (self.config.clock == "lockstep" and not world_gone):
+            return
         if self.last_tick >= 0 and not self.stopped_for_silence:
-            log.warning("robot %d: no reading for %.3f s (wall): commanding a stop", self.id,
-                        self.safety.max_reading_age)
+            log.warning("robot %d: %s: commanding a stop", self.id, "the world is gone"
+                        if world_gone else f"no reading for {self.safety.max_reading_age:.3f} s"
+                        " (wall)")
             # Straight to the wheels, past the link's faults and not to the follower: a
             # robot's own stop must not change what the fault draws or the follower see.
             stop = Command(self.last_tick, self.last_t, 0.0, 0.0)
@@ -373,10 +387,13 @@ class RobotNode:
             # Alive only once the world and the follower hear us: nothing sent is lost.
             enter(session.liveliness().declare_token(keys.alive_robot(self.id)))
             log.info("robot %d alive", self.id)
+            # Left first: the stop begins (under the lock) before any publisher goes.
+            stack.callback(self._halt)
             with self.lock:
                 self.serving = True
                 self.last_heard = time.monotonic()
             self._serve()
+            self.guard.log.close()
             session.put(keys.stats(self.id),
                         encode_stats(self.id, self._counters_with_faults(), self.last_error))
 
@@ -410,6 +427,11 @@ class RobotNode:
                                "leader_left"):
                     self.last_heard = time.monotonic()
                 self._handle(*item)
+
+    def _halt(self) -> None:
+        """No callback publishes once this has run (issue 10: undeclared publisher)."""
+        with self.lock:
+            self.done = True
 
     def _counters_with_faults(self) -> dict[str, dict[str, int]]:
         outs = [self.cmd_out] + ([self.lead_out] if self.has_follower else [])

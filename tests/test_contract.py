@@ -75,7 +75,10 @@ def test_bad_readings_name_the_field() -> None:
 
 @given(st.binary(max_size=64))
 def test_any_bytes_either_decode_or_raise_message_error(data: bytes) -> None:
-    for decode in (decode_command, decode_sensor, decode_control, decode_stats):
+    def stats_of_robot_1(topic: str, payload: bytes) -> object:
+        return decode_stats(topic, payload, 1)
+
+    for decode in (decode_command, decode_sensor, decode_control, stats_of_robot_1):
         try:
             decode(TOPIC, data)
         except MessageError:

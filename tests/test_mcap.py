@@ -88,7 +88,7 @@ def decode(key: str, payload: bytes, keys: Keys) -> object:
     if rel == "world/control":
         return decode_control(key, payload)
     if rel.endswith("/stats"):
-        return decode_stats(key, payload)
+        return decode_stats(key, payload, keys.robot_of(key))
     assert rel.endswith(("/cmd", "/lead")), key
     return decode_command(key, payload)
 

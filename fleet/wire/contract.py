@@ -18,12 +18,28 @@ SCHEMA_VERSION = 1
 ROOT = "fleet"
 MAX_ITEMS = 64  # data items in one message: more is a broken or hostile sender
 MAX_FRAME_BYTES = 80  # a packed CAN FD frame with its envelope fits well within this
+# A message's size on receipt: the largest legal one (MAX_ITEMS readings, or a robot's
+# stats) is a few KiB; more is refused before it is unpacked.
+MAX_PAYLOAD_BYTES = 64 * 1024
+QUOTE_CHARS = 48  # an error quotes at most this much of an offending value or key
+T_EPS = 1e-9  # s: t and tick*dt are computed the same way on both sides, this is float slack
+
+
+def quote(value: Any, limit: int = QUOTE_CHARS) -> str:
+    """`repr(value)` cut to `limit` characters: an error line must not carry a hostile
+    megabyte (issue 15: 200 such messages made 210 MB of logs)."""
+    if isinstance(value, (str, bytes, bytearray, list, tuple)) and len(value) > limit:
+        shown = repr(value[:limit])
+        return f"{shown[:limit]}... ({len(value)} long)"
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} chars)"
 
 
 class MessageError(ValueError):
     """A message that breaks the contract: names the topic and the field."""
 
     def __init__(self, topic: str, field: str, rule: str) -> None:
+        topic = topic if len(topic) <= 2 * QUOTE_CHARS else quote(topic, 2 * QUOTE_CHARS)
         super().__init__(f"{topic}: field {field!r}: {rule}")
         self.topic = topic
         self.field = field
@@ -38,7 +54,7 @@ class Keys:
 
     def __post_init__(self) -> None:
         if not self.run_id or any(c in self.run_id for c in "/*$?#"):
-            raise ValueError(f"run id must be a non-empty key chunk, got {self.run_id!r}")
+            raise ValueError(f"run id must be a non-empty key chunk, got {quote(self.run_id)}")
 
     @property
     def prefix(self) -> str:
@@ -207,7 +223,7 @@ def decode_can(topic: str, payload: bytes) -> CanMsg:
     sent = body.get("sent")
     if sent is not None:
         if not isinstance(sent, list) or len(sent) != 2:
-            raise MessageError(topic, "sent", f"expected [v, w], got {sent!r}")
+            raise MessageError(topic, "sent", f"expected [v, w], got {quote(sent)}")
         sent = (_finite(topic, sent[0], "sent[0]"), _finite(topic, sent[1], "sent[1]"))
     return CanMsg(_int(topic, body.get("tick"), "tick"), _finite(topic, body.get("t"), "t"),
                   tuple(frames), sent)
@@ -222,6 +238,9 @@ def encode_stats(robot: int, counters: dict[str, dict[str, int]], last_error: st
 
 
 def _unpack(topic: str, payload: bytes) -> dict[str, Any]:
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise MessageError(topic, "<payload>", f"{len(payload)} bytes, more than the "
+                                               f"{MAX_PAYLOAD_BYTES} a message may have")
     try:
         body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
@@ -230,19 +249,19 @@ def _unpack(topic: str, payload: bytes) -> dict[str, Any]:
         raise MessageError(topic, "<payload>", f"expected a map, got {type(body).__name__}")
     if body.get("schema") != SCHEMA_VERSION:
         raise MessageError(topic, "schema",
-                           f"expected {SCHEMA_VERSION}, got {body.get('schema')!r}")
+                           f"expected {SCHEMA_VERSION}, got {quote(body.get('schema'))}")
     return body
 
 
 def _int(topic: str, value: Any, field: str) -> int:
     if type(value) is not int or value < 0:
-        raise MessageError(topic, field, f"expected an integer >= 0, got {value!r}")
+        raise MessageError(topic, field, f"expected an integer >= 0, got {quote(value)}")
     return value
 
 
 def _finite(topic: str, value: Any, field: str) -> float:
     if type(value) not in (float, int) or not math.isfinite(value):
-        raise MessageError(topic, field, f"expected a finite number, got {value!r}")
+        raise MessageError(topic, field, f"expected a finite number, got {quote(value)}")
     return float(value)
 
 
@@ -254,7 +273,7 @@ def _items(topic: str, body: dict[str, Any], field: str, width: int) -> list[lis
     for n, item in enumerate(items):
         if not isinstance(item, list) or len(item) != width:
             raise MessageError(topic, f"{field}[{n}]", f"expected a list of {width} numbers, "
-                                                       f"got {item!r}")
+                                                       f"got {quote(item)}")
     return items
 
 
@@ -267,11 +286,12 @@ def decode_sensor(topic: str, payload: bytes) -> SensorMsg:
         t, l_ij, psi, beta = (_finite(topic, x, f"{where}[{i + 1}]")
                               for i, x in enumerate(item[1:]))
         if l_ij < 0:
-            raise MessageError(topic, f"{where}[2]", f"range must be >= 0, got {l_ij!r}")
+            raise MessageError(topic, f"{where}[2]", f"range must be >= 0, got {quote(l_ij)}")
         readings.append(Reading(tick, t, l_ij, psi, beta))
     lead_expected = body.get("lead_expected")
     if not isinstance(lead_expected, bool):
-        raise MessageError(topic, "lead_expected", f"expected true/false, got {lead_expected!r}")
+        raise MessageError(topic, "lead_expected",
+                           f"expected true/false, got {quote(lead_expected)}")
     return SensorMsg(_int(topic, body.get("tick"), "tick"),
                      _finite(topic, body.get("t"), "t"), tuple(readings), lead_expected)
 
@@ -287,7 +307,7 @@ def decode_command(topic: str, payload: bytes) -> CommandMsg:
     sent = body.get("sent")
     if sent is not None:
         if not isinstance(sent, list) or len(sent) != 2:
-            raise MessageError(topic, "sent", f"expected [v, w], got {sent!r}")
+            raise MessageError(topic, "sent", f"expected [v, w], got {quote(sent)}")
         sent = (_finite(topic, sent[0], "sent[0]"), _finite(topic, sent[1], "sent[1]"))
     return CommandMsg(_int(topic, body.get("tick"), "tick"),
                       _finite(topic, body.get("t"), "t"), tuple(commands), sent)
@@ -297,24 +317,88 @@ def decode_control(topic: str, payload: bytes) -> ControlMsg:
     body = _unpack(topic, payload)
     kind = body.get("kind")
     if kind not in ("end",):
-        raise MessageError(topic, "kind", f"expected 'end', got {kind!r}")
+        raise MessageError(topic, "kind", f"expected 'end', got {quote(kind)}")
     return ControlMsg(kind, _int(topic, body.get("tick"), "tick"))
 
 
-def decode_stats(topic: str, payload: bytes) -> tuple[int, dict[str, dict[str, int]], str]:
+def decode_stats(topic: str, payload: bytes, robot: int) -> tuple[dict[str, dict[str, int]], str]:
+    """A robot's counters, from the key of robot `robot`: the key (which the ACL protects)
+    says who speaks, the body must agree and may count only that robot's own links."""
     body = _unpack(topic, payload)
-    robot = _int(topic, body.get("robot"), "robot")
+    named = body.get("robot")
+    if named != robot or type(named) is not int:
+        raise MessageError(topic, "robot", f"the key is robot {robot}'s, the body names "
+                                           f"{quote(named)}")
     links = body.get("links")
-    if not isinstance(links, dict) or not all(
-        isinstance(name, str) and isinstance(c, dict)
-        and all(isinstance(k, str) and type(n) is int for k, n in c.items())
-        for name, c in links.items()
-    ):
+    if not isinstance(links, dict) or len(links) > MAX_ITEMS:
         raise MessageError(topic, "links", "expected {link: {counter: int}}")
+    own = robot_links(robot)
+    for name, counts in links.items():
+        if name not in own:
+            raise MessageError(topic, "links", f"robot {robot} may count only its own links, "
+                                               f"got {quote(name)}")
+        if not isinstance(counts, dict) or len(counts) > MAX_ITEMS or not all(
+                isinstance(k, str) and len(k) <= QUOTE_CHARS and type(n) is int and n >= 0
+                for k, n in counts.items()):
+            raise MessageError(topic, f"links[{name}]", "expected {counter: integer >= 0}")
     last_error = body.get("last_error", "")
     if not isinstance(last_error, str):
-        raise MessageError(topic, "last_error", f"expected a string, got {last_error!r}")
-    return robot, links, last_error
+        raise MessageError(topic, "last_error", f"expected a string, got {quote(last_error)}")
+    return links, last_error[:4 * QUOTE_CHARS]
+
+
+# --- freshness: an item's tick and t against its message and the receiver's clock -------
+#
+# Pure rules (issue 15): a receiver keeps the item with the largest t, so one item with
+# t = 1e300 would win forever. Each returns the rule broken, or None.
+
+
+def time_rule(tick: int, t: float, dt: float) -> str | None:
+    """Every t on the wire is its tick's time, tick * dt (both clocks tick on this grid)."""
+    if abs(t - tick * dt) > T_EPS * max(1.0, abs(t)):
+        return f"t {quote(t)} is not tick {tick} x dt {dt:g}"
+    return None
+
+
+def item_rule(tick: int, t: float, envelope_tick: int, dt: float, window: int) -> str | None:
+    """An item rides in the envelope of the tick it is delivered at: never after it, never
+    before it by more than the reorder window (the largest delay the link's faults add)."""
+    broken = time_rule(tick, t, dt)
+    if broken is None and tick > envelope_tick:
+        broken = f"item of tick {tick} in the message of the earlier tick {envelope_tick}"
+    if broken is None and tick < envelope_tick - window:
+        broken = (f"item of tick {tick} is older than its message's tick {envelope_tick} by "
+                  f"more than the reorder window of {window} ticks")
+    return broken
+
+
+def clock_rule(tick: int, clock: int | None, ahead: int) -> str | None:
+    """A message's tick against the receiver's clock (the newest tick it knows of): never
+    ahead of it by more than `ahead` ticks."""
+    if clock is not None and tick > clock + ahead:
+        return f"tick {tick} is ahead of the receiver's tick {clock} by more than {ahead}"
+    return None
+
+
+def replace_rule(tick: int, held_tick: int, window: int) -> str | None:
+    """An item older than the one it would replace by more than the window is no reordered
+    copy: it is refused, not silently ignored."""
+    if held_tick >= 0 and tick < held_tick - window:
+        return (f"item of tick {tick} is older than the held item of tick {held_tick} by "
+                f"more than the reorder window of {window} ticks")
+    return None
+
+
+def envelope_rule(tick: int, t: float, items: tuple[Any, ...], dt: float, window: int,
+                  clock: int | None, ahead: int) -> str | None:
+    """All of the above for one message: its envelope, then each of its items."""
+    broken = time_rule(tick, t, dt) or clock_rule(tick, clock, ahead)
+    for n, item in enumerate(items):
+        if broken is not None:
+            break
+        rule = item_rule(item.tick, item.t, tick, dt, window)
+        broken = None if rule is None else f"item {n}: {rule}"
+    return broken
 
 
 def newest(items: tuple[Any, ...]) -> Any:
@@ -343,3 +427,15 @@ def can_tx_link(robot: int) -> str:
 
 def can_rx_link(robot: int) -> str:
     return f"can/{robot}/rx"
+
+
+def control_link(robot: int) -> str:
+    """The world's control messages as robot `robot` receives them."""
+    return f"control/{robot}"
+
+
+def robot_links(robot: int) -> frozenset[str]:
+    """The links robot `robot` has a side of, the only ones its stats may count."""
+    return frozenset({sensor_link(robot), command_link(robot), can_tx_link(robot),
+                      can_rx_link(robot), lead_link(robot - 1, robot),
+                      lead_link(robot, robot + 1), control_link(robot)})

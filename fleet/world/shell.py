@@ -54,7 +54,6 @@ from fleet.wire.contract import (
     command_link,
     decode_can,
     decode_command,
-    decode_stats,
     encode_can,
     encode_control,
     encode_sensor,
@@ -62,6 +61,7 @@ from fleet.wire.contract import (
     sensor_link,
 )
 from fleet.world.backend import WorldBackend
+from fleet.world.guard import RouterLost, RouterWatch, WorldGuard
 from robots.control import ellipse_value
 from sim_world.kinematics import formation_errors_truth
 
@@ -133,6 +133,7 @@ class WorldNode:
         self.world_faults = [f for f in plan.processes if f.target == "world"]
         self.restarts_requested: set[tuple[int, float]] = set()
         self._events_file: TextIO | None = None
+        self.guard = WorldGuard(config, keys, self.robot_ids)  # issue 15: what is refused
 
     # --- inbox ---------------------------------------------------------------------------
 
@@ -159,13 +160,9 @@ class WorldNode:
             self._handle_liveliness(kind, key)
             (self.matched.add if kind == "matched" else self.matched.discard)(int(key))
         elif kind == "stats":
-            try:
-                robot, links, last_error = decode_stats(key, payload)
-            except MessageError as exc:
-                log.warning("dropped invalid stats: %s", exc)
-                return
-            self.robot_stats[robot] = links
-            self.robot_errors[robot] = last_error
+            got = self.guard.stats(key, payload)  # identity from the key, else refused
+            if got is not None:
+                robot, self.robot_stats[robot], self.robot_errors[robot] = got
 
     def _handle_command(self, kind: str, key: str, payload: bytes,
                         pending: dict[int, CommandMsg | CanMsg] | None) -> None:
@@ -178,10 +175,13 @@ class WorldNode:
                 raise MessageError(key, "key", f"robot {robot} is not in this run")
             msg: CommandMsg | CanMsg = (decode_can if kind == "can" else decode_command)(
                 key, payload)
+            rule = self.guard.answer_rule(msg, self.tick, self.held[robot].tick)
+            if rule is not None:  # issue 15: tick and t against the world's clock
+                raise MessageError(key, "tick/t", rule)
         except MessageError as exc:
             self.counters.add(link_of(robot), "invalid")
             self.stats.last_error[robot] = str(exc)
-            log.warning("dropped invalid command: %s", exc)
+            self.guard.refused(f"invalid command {link_of(robot)}", exc)
             return
         link = link_of(robot)
         self.counters.add(link, "received",
@@ -219,6 +219,8 @@ class WorldNode:
         self.active.discard(robot)
         # A dead robot's wheels get no more commands: it stands where it died.
         self.held[robot] = Command(self.tick, t, 0.0, 0.0)
+        if not scheduled and self.guard.router is not None and self.guard.router.lost():
+            raise RouterLost(f"the world lost its router at t={t:.3f} s (tick {self.tick})")
         self.event(t, "robot_killed" if scheduled else "robot_lost", f"robot:{robot}")
         if not scheduled:
             # The run goes on without it, as a real column would, and ends in error.
@@ -316,6 +318,8 @@ class WorldNode:
             enter = stack.enter_context
             self._events_file = enter(open(self.out_dir / "events.jsonl",
                                            "a" if self.resume else "w"))
+            self.guard.router = RouterWatch(session)  # issue 15: a lost router is no lost robot
+            enter(session.declare_subscriber(self.keys.control(), self.guard.on_control))
             enter(session.declare_subscriber(self.keys.all_commands(), self._on_answer("cmd")))
             self.can_rx: dict[int, OutLink] = {}
             if self.config.can.enabled:
@@ -370,14 +374,18 @@ class WorldNode:
                     self._run_realtime(sensors, recorder)
             except RunStopped as exc:
                 outcome, error = "stopped", f"stopped by {exc}"
+            except RouterLost as exc:
+                outcome, error = "router_lost", str(exc)
             except RobotLost as exc:
                 outcome, error = "robot_lost", str(exc)
             finally:
                 if self.lost and outcome == "completed":
                     outcome, error = "robot_lost", "; ".join(self.lost)
+                outcome, error = self.guard.verdict(outcome, error)
                 self.running = False
                 sim_wall = time.monotonic() - t_sim
             reporting = everyone & self.alive  # those alive now answer at once
+            self.guard.sent_end = True  # the control messages heard from now on are ours
             control.put(encode_control(ControlMsg("end", self.tick)))
             with contextlib.suppress(RunStopped, RobotLost):
                 self._wait(lambda: set(self.robot_stats) >= reporting, STATS_TIMEOUT_S)
@@ -576,6 +584,7 @@ class WorldNode:
                 "wheels": {str(k): v for k, v in self.backend.wheel_report().items()},
             },
             "robot_errors": {str(k): v for k, v in self.robot_errors.items() if v},
+            **self.guard.summary(links),  # issue 15: data_refused, refused, invalid_messages
         }
 
 

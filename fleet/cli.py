@@ -101,7 +101,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     config, overrides = _load(args)
     result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
                        allow_infeasible=args.allow_infeasible,
-                       show_progress=not args.quiet, router=args.router, record=args.record)
+                       show_progress=not args.quiet, router=args.router, record=args.record,
+                       force=args.force)
     figures: list[Path] = []
     if result.summary is not None and not args.no_figures:
         from fleet.report import write_figures
@@ -123,10 +124,14 @@ def _print_result(out_dir: Path, summary: dict[str, Any] | None, figures: list[P
     if summary is None:
         print(f"run folder: {out_dir} (no summary: the world did not finish)")
         return
-    print(f"outcome: {summary['outcome']}  ticks: {summary['ticks_completed']}/"
-          f"{summary['ticks_planned']}  wall: {summary['wall_time_s']}")
+    print(f"outcome: {summary['outcome']}  ticks: {summary.get('ticks_completed')}/"
+          f"{summary.get('ticks_planned')}  wall: {summary.get('wall_time_s')}")
+    if summary.get("error"):
+        print(f"error:   {summary['error']}")
+    if summary.get("data_refused"):
+        print(f"refused: {summary.get('refused')} {summary.get('invalid_messages')}")
     print(f"{'pair':>8} {'final E':>12} {'max E>20s':>12} {'max ellipse':>12} {'settle s':>9}")
-    for name, pair in summary["pairs"].items():
+    for name, pair in summary.get("pairs", {}).items():
         settle = pair["settling_time_E_below_0.05"]
         print(f"{name:>8} {pair['final_E']:12.3e} {pair['max_E_after_20s']:12.3e} "
               f"{pair['max_ellipse']:12.4f} {settle if settle is not None else '-':>9}")
@@ -305,7 +310,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="run a scenario: the world and every robot as processes")
     _scenario_args(p)
-    p.add_argument("--out", type=Path, help="run folder (default runs/<name>-<time>)")
+    p.add_argument("--out", type=Path, help="run folder (default runs/<name>-<time>); "
+                                            "refused if it holds files, unless --force")
+    p.add_argument("--force", action="store_true",
+                   help="clear the --out run folder of an earlier run first")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip drawing the figures")
     p.add_argument("--router", action="store_true",

@@ -76,7 +76,7 @@ def run_compare(config_path: str, controllers: Sequence[str], out_dir: Path, *,
     for name in controllers:
         run_dir = out_dir / name
         args = [sys.executable, "-m", "fleet", "run", config_path, "--out", str(run_dir),
-                "--quiet", "--no-figures", "--set", f"controller={name}"]
+                "--quiet", "--no-figures", "--force", "--set", f"controller={name}"]
         for key, value in (overrides or {}).items():
             args += ["--set", f"{key}={json.dumps(value)}"]
         if show_progress:

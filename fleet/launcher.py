@@ -12,15 +12,17 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 from fleet.node.session import free_loopback_port
+from fleet.runfolder.outdir import claim, close_summary, describe_exit, read_summary
 from fleet.scenario.config import AUTO_ROUTER_ABOVE, ScenarioConfig
 
 STOP_GRACE_S = 3.0  # SIGTERM, then this long, then SIGKILL
+POLL_S = 0.05  # how often the launcher looks at its children and at the signal flag
 ROBOT_EXIT_GRACE_S = 5.0  # after the world ends, robots leave on their own within this
 
 
@@ -73,6 +75,7 @@ class Fleet:
     def __init__(self, out_dir: Path) -> None:
         self.out_dir = out_dir
         self.children: list[Child] = []
+        self.terminated: set[int] = set()  # ids of the children `stop` had to end
         (out_dir / "logs").mkdir(parents=True, exist_ok=True)
 
     def start(self, name: str, args: Sequence[str], stdout: int | None = None) -> Child:
@@ -92,6 +95,7 @@ class Fleet:
     def stop(self, grace: float = STOP_GRACE_S) -> None:
         """SIGTERM every child still running, SIGKILL what is left after `grace`."""
         for child in self.running():
+            self.terminated.add(id(child))
             child.process.send_signal(signal.SIGTERM)
         deadline = time.monotonic() + grace
         for child in self.children:
@@ -103,15 +107,30 @@ class Fleet:
         for child in self.children:
             child.log_file.close()
 
-    def failures(self, scheduled_kills: set[str]) -> list[str]:
-        """Children that ended badly, except the SIGKILLs the scenario scheduled."""
+    def failures(self, scheduled_kills: set[str], stopped: bool = False) -> list[str]:
+        """Children that ended badly, except the SIGKILLs the scenario scheduled, and a
+        SIGTERM (or its 130) that `stop` or the user's signal gave."""
         out = []
         for child in self.children:
             code = child.process.returncode
             if code == -signal.SIGKILL and child.name in scheduled_kills:
                 continue
+            if code in (130, -signal.SIGTERM) and (stopped or id(child) in self.terminated):
+                continue
             if code not in (0, None):
-                out.append(f"{child.name} exited with {code} (log: {child.log_path})")
+                out.append(f"{child.name} exited with {describe_exit(code)} "
+                           f"(log: {child.log_path})")
+        return out
+
+    def exits(self) -> dict[str, str]:
+        """Every process of the run and how it ended; a restarted one as name#2, ..."""
+        out: dict[str, str] = {}
+        for child in self.children:
+            name, n = child.name, 1
+            while name in out:
+                n += 1
+                name = f"{child.name}#{n}"
+            out[name] = describe_exit(child.process.returncode)
         return out
 
     def latest(self, name: str) -> Child | None:
@@ -125,43 +144,94 @@ def _pump_lines(stream: IO[bytes], into: queue.SimpleQueue) -> None:
     into.put(None)
 
 
+class _Abort(Exception):
+    """The run ends before its time: interrupted, or a child died during start-up."""
+
+    def __init__(self, outcome: str, error: str) -> None:
+        super().__init__(error)
+        self.outcome = outcome
+        self.error = error
+
+
+class _StopFlag:
+    """SIGINT/SIGTERM as a flag that the launcher's loops poll (every POLL_S): a signal
+    never lands as an exception in the middle of starting or stopping a child, so whatever
+    the moment, the children are stopped and the summary is written (issue 15)."""
+
+    def __init__(self) -> None:
+        self.signal: str | None = None
+        # Both, explicitly: a shell starting us in the background leaves SIGINT ignored.
+        self.previous = {sig: signal.signal(sig, self._on_signal)
+                         for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        self.signal = self.signal or signal.Signals(signum).name
+
+    def check(self) -> None:
+        if self.signal is not None:
+            raise _Abort("stopped", f"stopped by {self.signal}")
+
+    def sleep(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            self.check()
+            time.sleep(min(POLL_S, left))
+
+    def restore(self) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+
 def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
               overrides: Mapping[str, Any], allow_infeasible: bool, show_progress: bool = True,
               extra_world_args: Sequence[str] = (), extra_robot_args: Sequence[str] = (),
-              router: bool = False, record: bool = False) -> RunResult:
-    """Run one scenario as a fleet of processes; returns when every process is gone."""
+              router: bool = False, record: bool = False, force: bool = False) -> RunResult:
+    """Run one scenario as a fleet of processes; returns when every process is gone.
+    Raises ConfigError (before any process starts) if `out_dir` cannot be this run's."""
+    stop = _StopFlag()  # first of all: from here on a Ctrl+C ends in a summary
+    try:
+        out_dir = Path(out_dir) if out_dir else default_out_dir(config.name)
+        claim(out_dir, force)
+        return _run(config, config_path, out_dir, stop, overrides=overrides,
+                    allow_infeasible=allow_infeasible, show_progress=show_progress,
+                    extra_world_args=extra_world_args, extra_robot_args=extra_robot_args,
+                    router=router, record=record)
+    finally:
+        stop.restore()
+
+
+def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFlag, *,
+         overrides: Mapping[str, Any], allow_infeasible: bool, show_progress: bool,
+         extra_world_args: Sequence[str], extra_robot_args: Sequence[str], router: bool,
+         record: bool) -> RunResult:
     from tqdm import tqdm
 
-    out_dir = Path(out_dir) if out_dir else default_out_dir(config.name)
-    out_dir.mkdir(parents=True, exist_ok=True)
     run_id = new_run_id(config.name)
     endpoint = config.zenoh.world_endpoint or f"tcp/127.0.0.1:{free_loopback_port()}"
     common = _common_args(config_path, overrides, allow_infeasible, run_id)
     fleet = Fleet(out_dir)
     through_router = router or config.zenoh.mode == "client" or (
         config.zenoh.mode == "auto" and len(config.robots) > AUTO_ROUTER_ABOVE)
-    if through_router and not config.zenoh.connect:
-        # Our own router on the run's endpoint; the world and the robots are its clients.
-        _start_router(fleet, endpoint, config.zenoh.router_config)
-        world_net = ["--mode", "client", "--connect", endpoint]
-        robot_net = world_net
-    elif through_router:
-        world_net, robot_net = ["--mode", "client"], ["--mode", "client"]
-    else:
-        world_net, robot_net = ["--listen", endpoint], ["--connect", endpoint]
-    world_args = ["world", *common, "--out", str(out_dir), *world_net, "--progress",
-                  *_zenoh_config_arg(config.zenoh.world_config), *extra_world_args]
-    # How to reach this run while it lives: `fleet status RUN_DIR` reads it.
-    (out_dir / "run.json").write_text(json.dumps(
-        {"run_id": run_id, "endpoint": endpoint, "through_router": through_router,
-         "config": config_path, "started": time.time()}, indent=2))
     scheduled = {("world" if f.target == "world" else f"robot-{f.robot_id}")
                  for f in config.faults.processes}
     world_restarts = sorted((f for f in config.faults.processes
                              if f.target == "world" and f.restart_at is not None),
                             key=lambda f: f.kill_at)
-    interrupted = False
-    world_exit: int | None = None
+    world: Child | None = None
+    started = False  # the world's clock runs: from then on a robot's death is its business
+    abort: _Abort | None = None
+
+    def watch() -> None:
+        """Every POLL_S: a signal, or a child that died before the clock started."""
+        stop.check()
+        if started:
+            return
+        for child in fleet.children:
+            code = child.process.poll()
+            if child is not world and code is not None:
+                raise _Abort("startup_failed", f"{child.name} exited with "
+                                               f"{describe_exit(code)} during start-up "
+                                               f"(log: {child.log_path})")
 
     def start_robot(robot_id: int) -> None:
         fleet.start(f"robot-{robot_id}", ["robot", *common, "--id", str(robot_id),
@@ -169,29 +239,47 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
                                           *_zenoh_config_arg(config.robot(robot_id).zenoh_config),
                                           *extra_robot_args])
 
-    def on_term(signum: int, _frame: object) -> None:
-        raise KeyboardInterrupt
+    def on_progress(tick: int) -> None:
+        nonlocal started
+        started = True
+        bar.n = tick
+        bar.refresh()
 
-    # Both, explicitly: a shell starting us in the background leaves SIGINT ignored.
-    previous = {sig: signal.signal(sig, on_term) for sig in (signal.SIGINT, signal.SIGTERM)}
     bar = tqdm(total=config.n_ticks, unit="tick", desc=config.name, disable=not show_progress,
                file=sys.stderr, dynamic_ncols=True)
     recorder: Child | None = None
     try:
+        stop.check()
+        if through_router and not config.zenoh.connect:
+            # Our own router on the run's endpoint; the world and the robots are its clients.
+            _start_router(fleet, endpoint, config.zenoh.router_config, watch)
+            world_net = ["--mode", "client", "--connect", endpoint]
+            robot_net = world_net
+        elif through_router:
+            world_net, robot_net = ["--mode", "client"], ["--mode", "client"]
+        else:
+            world_net, robot_net = ["--listen", endpoint], ["--connect", endpoint]
+        world_args = ["world", *common, "--out", str(out_dir), *world_net, "--progress",
+                      *_zenoh_config_arg(config.zenoh.world_config), *extra_world_args]
+        # How to reach this run while it lives: `fleet status RUN_DIR` reads it.
+        (out_dir / "run.json").write_text(json.dumps(
+            {"run_id": run_id, "endpoint": endpoint, "through_router": through_router,
+             "config": config_path, "started": time.time()}, indent=2))
         world = fleet.start("world", world_args, stdout=subprocess.PIPE)
         if record:
             # Before any robot: the recorder must see tick 0.
             recorder = _start_recorder(fleet, run_id, out_dir / "run.mcap",
-                                       world_net if through_router else ["--connect", endpoint])
+                                       world_net if through_router else ["--connect", endpoint],
+                                       watch)
         for robot in config.robots:
             start_robot(robot.id)
         while True:
-            world_exit = _follow_world(world, bar, start_robot)
+            world_exit = _follow_world(world, on_progress, start_robot, watch)
             if world_exit == -signal.SIGKILL and world_restarts:
                 fault = world_restarts.pop(0)
                 # The world is the clock: while it is down no simulated time passes, so
                 # its downtime is wall time (restart_at - kill_at).
-                time.sleep(max(0.0, fault.down_until - fault.kill_at))
+                stop.sleep(max(0.0, fault.down_until - fault.kill_at))
                 world = fleet.start("world", [*world_args, "--resume"], stdout=subprocess.PIPE)
                 continue
             break
@@ -199,32 +287,44 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
         for child in fleet.running():
             if child.name in ("router", "recorder"):
                 continue  # they serve until told to stop
-            try:
-                child.process.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
-    except KeyboardInterrupt:
-        interrupted = True
+            while child.process.poll() is None and time.monotonic() < deadline:
+                stop.check()
+                time.sleep(POLL_S)
+    except _Abort as exc:
+        abort = exc
     finally:
         bar.close()
         fleet.stop()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    summary_path = out_dir / "summary.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
     if recorder is not None:
         from fleet.mcap.record import record_run_folder
 
         record_run_folder(out_dir, out_dir / "run.mcap")
-    failures = fleet.failures(scheduled)
-    if summary is not None and summary.get("outcome") not in ("completed", "stopped"):
-        failures.append(f"world: {summary.get('error')}")
-    if interrupted:
-        code = 130
-    elif failures or world_exit != 0:
-        code = 1
+    return _close(out_dir, config, fleet, world, scheduled, abort)
+
+
+def _close(out_dir: Path, config: ScenarioConfig, fleet: Fleet, world: Child | None,
+           scheduled: set[str], abort: _Abort | None) -> RunResult:
+    """The summary the run leaves, whatever ended it, and an exit code that agrees with it:
+    0 completed (every process fine), 130 stopped by a signal, 1 anything else."""
+    summary = read_summary(out_dir)
+    if abort is not None:
+        outcome, error = abort.outcome, abort.error
+    elif world is None or world.process.returncode is None:
+        outcome, error = "world_failed", "the world did not exit"
     else:
-        code = 0
+        outcome, error = "world_failed", (f"the world exited with "
+                                          f"{describe_exit(world.process.returncode)} and "
+                                          f"wrote no summary (log: {world.log_path})")
+    final = outcome if summary is None else summary.get("outcome")
+    failures = fleet.failures(scheduled, stopped=final == "stopped")
+    if summary is None and final not in ("stopped", "startup_failed"):
+        failures.insert(0, error)  # (a start-up failure names its process in the list)
+    elif summary is not None and final not in ("completed", "stopped"):
+        failures.append(f"world: {summary.get('error')}")
+    code = 130 if final == "stopped" else 0 if final == "completed" and not failures else 1
+    summary = close_summary(out_dir, summary, outcome=outcome, error=error,
+                            ticks_planned=config.n_ticks, processes=fleet.exits(),
+                            failures=failures, exit_code=code)
     return RunResult(code, out_dir, summary, failures)
 
 
@@ -236,45 +336,57 @@ def _zenoh_config_arg(path: str | None) -> list[str]:
     return ["--zenoh-config", path] if path else []
 
 
-def _start_and_wait_ready(fleet: Fleet, name: str, args: list[str]) -> Child:
+def _start_and_wait_ready(fleet: Fleet, name: str, args: list[str],
+                          watch: Callable[[], None]) -> Child:
     """Start a child that prints one JSON ready line, and wait for that line: the router
     before any client connects, the recorder before any robot sends."""
     child = fleet.start(name, args, stdout=subprocess.PIPE)
     lines: queue.SimpleQueue = queue.SimpleQueue()
     threading.Thread(target=_pump_lines, args=(child.process.stdout, lines),
                      daemon=True).start()
-    try:
-        line = lines.get(timeout=READY_TIMEOUT_S)
-    except queue.Empty:
-        line = None
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    line = None
+    while line is None and time.monotonic() < deadline:
+        watch()  # a signal, or this child's death, ends the wait at once
+        try:
+            line = lines.get(timeout=POLL_S) or b"{}"
+        except queue.Empty:
+            continue
     try:
         ready = bool(line) and bool(json.loads(line).get("ready"))
     except ValueError:
         ready = False
     if not ready:
-        raise RuntimeError(f"the {name} did not start (log: {child.log_path})")
+        raise _Abort("startup_failed", f"the {name} did not start within {READY_TIMEOUT_S:g} s"
+                                       f" (log: {child.log_path})")
     return child
 
 
-def _start_router(fleet: Fleet, endpoint: str, zenoh_config: str | None = None) -> Child:
+def _start_router(fleet: Fleet, endpoint: str, zenoh_config: str | None,
+                  watch: Callable[[], None]) -> Child:
     return _start_and_wait_ready(fleet, "router", ["router", "--listen", endpoint,
-                                                   *_zenoh_config_arg(zenoh_config), "--ready"])
+                                                   *_zenoh_config_arg(zenoh_config), "--ready"],
+                                 watch)
 
 
-def _start_recorder(fleet: Fleet, run_id: str, path: Path, network: list[str]) -> Child:
+def _start_recorder(fleet: Fleet, run_id: str, path: Path, network: list[str],
+                    watch: Callable[[], None]) -> Child:
     return _start_and_wait_ready(fleet, "recorder", [
         "record", "--run-id", run_id, "--out", str(path), "--wait-for", "alive/world",
-        "--ready-line", *network])
+        "--ready-line", *network], watch)
 
 
-def _follow_world(world: Child, bar: Any, start_robot: Any) -> int | None:
-    """Read the world's progress and requests until it exits; returns its exit code."""
+def _follow_world(world: Child, on_progress: Callable[[int], None],
+                  start_robot: Callable[[int], None], watch: Callable[[], None]) -> int | None:
+    """Read the world's progress and requests until it exits; returns its exit code.
+    `watch` runs every POLL_S and raises `_Abort` to end the run early."""
     lines: queue.SimpleQueue = queue.SimpleQueue()
     threading.Thread(target=_pump_lines, args=(world.process.stdout, lines),
                      daemon=True).start()
     while True:
+        watch()
         try:
-            line = lines.get(timeout=0.5)
+            line = lines.get(timeout=POLL_S)
         except queue.Empty:
             line = b""
         if line is None:
@@ -285,11 +397,11 @@ def _follow_world(world: Child, bar: Any, start_robot: Any) -> int | None:
             except ValueError:
                 message = {}
             if "tick" in message:
-                bar.n = int(message["tick"])
-                bar.refresh()
+                on_progress(int(message["tick"]))
             if message.get("request") == "start":
                 start_robot(int(message["robot"]))
-    try:
-        return world.process.wait(timeout=ROBOT_EXIT_GRACE_S + STOP_GRACE_S)
-    except subprocess.TimeoutExpired:
-        return None
+    deadline = time.monotonic() + ROBOT_EXIT_GRACE_S + STOP_GRACE_S
+    while world.process.poll() is None and time.monotonic() < deadline:
+        watch()
+        time.sleep(POLL_S)
+    return world.process.poll()

@@ -103,6 +103,14 @@ def cmd_run(args: argparse.Namespace) -> int:
                        allow_infeasible=args.allow_infeasible,
                        show_progress=not args.quiet, router=args.router, record=args.record,
                        force=args.force)
+    try:
+        _report_run(args, result)
+    except KeyboardInterrupt:  # the run and its summary are done: its exit code stands
+        print("interrupted: figures not drawn", file=sys.stderr)
+    return result.exit_code
+
+
+def _report_run(args: argparse.Namespace, result: Any) -> None:
     figures: list[Path] = []
     if result.summary is not None and not args.no_figures:
         from fleet.report import write_figures
@@ -117,7 +125,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     _print_result(result.out_dir, result.summary, figures)
     for failure in result.failures:
         print(f"error: {failure}", file=sys.stderr)
-    return result.exit_code
 
 
 def _print_result(out_dir: Path, summary: dict[str, Any] | None, figures: list[Path]) -> None:
@@ -203,13 +210,17 @@ def cmd_report(args: argparse.Namespace) -> int:
     from fleet.report import write_figures
 
     run_dir = Path(args.run)
-    if run_dir.suffix == ".mcap":
-        from fleet.mcap.record import report_from_mcap
+    try:
+        if run_dir.suffix == ".mcap":
+            from fleet.mcap.record import report_from_mcap
 
-        run_dir, figures = report_from_mcap(run_dir)
-        print(f"rebuilt from the recording alone: {run_dir}")
-    else:
-        figures = write_figures(run_dir)
+            run_dir, figures = report_from_mcap(run_dir)
+            print(f"rebuilt from the recording alone: {run_dir}")
+        else:
+            figures = write_figures(run_dir)
+    except (ValueError, OSError, EOFError) as exc:  # a cut recording, a missing table
+        print(f"error: {args.run}: cannot report: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
     if args.animate:
         from fleet.animate import write_animation
 
@@ -438,10 +449,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
+        args = build_parser().parse_args(argv)
+        logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                            format="%(asctime)s %(name)s %(levelname)s %(message)s")
         return args.func(args)
     except ConfigError as exc:
         print(f"config error: {exc}", file=sys.stderr)

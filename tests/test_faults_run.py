@@ -134,11 +134,12 @@ def test_a_killed_world_makes_every_robot_command_a_stop_within_its_reading_age(
         "max_reading_age"]
     for robot in (1, 2, 3):
         text = (out / "logs" / f"robot-{robot}.log").read_text()
-        match = re.search(r"^(\S+ \S+) fleet.robot WARNING robot \d: no reading .* "
-                          r"commanding a stop", text, re.M)
+        # Lockstep: the robot learns from the world's token, never from wall time (issue 15).
+        match = re.search(r"^(\S+ \S+) fleet.robot WARNING robot \d: (no reading .*|the world "
+                          r"is gone): commanding a stop", text, re.M)
         assert match, f"robot {robot} never commanded a stop"
         stamp = datetime.strptime(match.group(1), "%Y-%m-%d %H:%M:%S,%f").timestamp()
-        # After the world's last tick the robot waits one reading age, then stops.
+        # At the latest one reading age after the world's last tick, the robot stops.
         assert 0.0 < stamp - killed["wall"] < limit + 1.0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["outcome"] == "completed" and summary["resumed_at_tick"] == 800

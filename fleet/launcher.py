@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from fleet.faults import ProcessSchedule
 from fleet.node.session import free_loopback_port
 from fleet.runfolder.outdir import claim, close_summary, describe_exit, read_summary
 from fleet.scenario.config import AUTO_ROUTER_ABOVE, ScenarioConfig
@@ -212,11 +213,9 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFla
     fleet = Fleet(out_dir)
     through_router = router or config.zenoh.mode == "client" or (
         config.zenoh.mode == "auto" and len(config.robots) > AUTO_ROUTER_ABOVE)
-    scheduled = {("world" if f.target == "world" else f"robot-{f.robot_id}")
-                 for f in config.faults.processes}
-    world_restarts = sorted((f for f in config.faults.processes
-                             if f.target == "world" and f.restart_at is not None),
-                            key=lambda f: f.kill_at)
+    schedule = ProcessSchedule(config.faults.processes, config.dt)
+    scheduled = schedule.process_names(config.faults.processes)
+    world_restarts = schedule.world_restarts()
     world: Child | None = None
     started = False  # the world's clock runs: from then on a robot's death is its business
     abort: _Abort | None = None
@@ -345,7 +344,7 @@ def _start_and_wait_ready(fleet: Fleet, name: str, args: list[str],
     threading.Thread(target=_pump_lines, args=(child.process.stdout, lines),
                      daemon=True).start()
     deadline = time.monotonic() + READY_TIMEOUT_S
-    line = None
+    line: bytes | None = None
     while line is None and time.monotonic() < deadline:
         watch()  # a signal, or this child's death, ends the wait at once
         try:
@@ -353,7 +352,7 @@ def _start_and_wait_ready(fleet: Fleet, name: str, args: list[str],
         except queue.Empty:
             continue
     try:
-        ready = bool(line) and bool(json.loads(line).get("ready"))
+        ready = line is not None and bool(json.loads(line).get("ready"))
     except ValueError:
         ready = False
     if not ready:

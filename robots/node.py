@@ -28,6 +28,7 @@ from collections.abc import Callable
 
 import zenoh
 
+from fleet.faults import ProcessSchedule
 from fleet.node.freshness import ReceiveGuard
 from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters, OutLink
@@ -62,6 +63,7 @@ from robots.trajectory import create_trajectory
 log = logging.getLogger("fleet.robot")
 
 LEAD_GRACE_S = 0.5  # s of wall time to wait for the lead of a leader seen to go
+WORLD_EXIT_GRACE_S = 10.0  # s of wall time a robot ended by the world waits for it to go
 
 
 class RobotNode:
@@ -84,8 +86,7 @@ class RobotNode:
             c = self.spec.controller
             self.controller = create_controller(c.kind, self.spec.a, self.spec.b,
                                                 self.spec.d, c.k1, c.k2)  # type: ignore[arg-type]
-        self.kill_windows = [(f.kill_at, f.down_until) for f in config.faults.processes
-                             if f.robot_id == robot_id]
+        self.schedule = ProcessSchedule(config.faults.processes, config.dt)
         self.inbox = Inbox()
         self.counters = LinkCounters()
         self.sensor_buffer: dict[int, SensorMsg] = {}
@@ -98,6 +99,7 @@ class RobotNode:
         self.last_error = ""
         self.stopped_for_silence = False
         self.done = False
+        self.ended_by_world = False
         self.use_can = config.can.enabled
         self.lock = threading.Lock()  # the state, shared by Zenoh's callback threads
         self.leader_gone = False
@@ -190,11 +192,10 @@ class RobotNode:
     def _maybe_die(self, t: float) -> None:
         """A scheduled process fault: this robot SIGKILLs itself at its tick, so the kill
         falls on the same simulated instant in every run."""
-        for kill_at, down_until in self.kill_windows:
-            if kill_at - 1e-9 <= t < down_until - 1e-9:
-                log.warning("robot %d: scheduled kill at t=%.3f s", self.id, t)
-                logging.shutdown()
-                os.kill(os.getpid(), signal.SIGKILL)
+        if self.schedule.robot_down(self.id, t):
+            log.warning("robot %d: scheduled kill at t=%.3f s", self.id, t)
+            logging.shutdown()
+            os.kill(os.getpid(), signal.SIGKILL)
 
     # --- inbox ---------------------------------------------------------------------------
 
@@ -242,7 +243,7 @@ class RobotNode:
                 self.guard.refused("invalid control", exc)
                 return
             log.info("robot %d: the world ended the run", self.id)
-            self.done = True
+            self.done = self.ended_by_world = True
 
     def _on_leader_token(self, sample: zenoh.Sample) -> None:
         kind = "leader_joined" if sample.kind == zenoh.SampleKind.PUT else "leader_left"
@@ -396,6 +397,22 @@ class RobotNode:
             self.guard.log.close()
             session.put(keys.stats(self.id),
                         encode_stats(self.id, self._counters_with_faults(), self.last_error))
+            if self.ended_by_world:
+                self._wait_for_world_to_go()
+
+    def _wait_for_world_to_go(self) -> None:
+        """The world exits last: compose's `up --exit-code-from world` stops every container
+        when the first one exits, so the world's status is the run's only if it goes first."""
+        deadline = time.monotonic() + WORLD_EXIT_GRACE_S
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                kind, name, _ = self.inbox.get(timeout=remaining)
+            except queue.Empty:
+                break
+            if (kind, name) == ("unmatched", "world") or kind == "stop":
+                return
+        log.warning("robot %d: the world still there %g s after the end", self.id,
+                    WORLD_EXIT_GRACE_S)
 
     def _serve(self) -> None:
         """The main thread keeps the control plane: signals, the end, and the silence

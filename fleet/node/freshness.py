@@ -11,11 +11,13 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fleet.node.ratelog import RateLimitedLog
-from fleet.scenario.config import ScenarioConfig
 from fleet.wire.contract import MessageError, clock_rule, envelope_rule, replace_rule
+
+if TYPE_CHECKING:  # for the annotations only
+    from fleet.scenario.config import ScenarioConfig
 
 JITTER_SIGMAS = 8.0  # half-normal jitter beyond 8 sigma: probability ~1e-15 per message
 MARGIN_S = 0.1  # s on top of the faults' worst delay (lockstep: no wall-clock lateness)

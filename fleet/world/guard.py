@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
 from fleet.node.freshness import Freshness
 from fleet.node.ratelog import RateLimitedLog
-from fleet.scenario.config import ScenarioConfig
 from fleet.wire.contract import (
     CanMsg,
     CommandMsg,
@@ -28,6 +27,9 @@ from fleet.wire.contract import (
     decode_control,
     decode_stats,
 )
+
+if TYPE_CHECKING:  # for the annotations only
+    from fleet.scenario.config import ScenarioConfig
 
 log = logging.getLogger("fleet.world")
 

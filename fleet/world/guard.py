@@ -45,7 +45,8 @@ class RouterWatch:
 
     def __init__(self, session: zenoh.Session) -> None:
         self.session = session
-        self.had_router = bool(list(session.info.routers_zid()))
+        info = getattr(session, "info", None)  # an in-process session has no routers
+        self.had_router = info is not None and bool(list(info.routers_zid()))
 
     def lost(self, settle: float = ROUTER_SETTLE_S) -> bool:
         """True once the router is gone. The tokens' DELETEs reach us before the router

@@ -121,7 +121,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     config, overrides = _load(args)
     result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
                        allow_infeasible=args.allow_infeasible,
-                       show_progress=not args.quiet, router=args.router, record=args.record)
+                       show_progress=not args.quiet, router=args.router, record=args.record,
+                       force=args.force)
+    try:
+        _report_run(args, result)
+    except KeyboardInterrupt:  # the run and its summary are done: its exit code stands
+        print("interrupted: figures not drawn", file=sys.stderr)
+    return result.exit_code
+
+
+def _report_run(args: argparse.Namespace, result: Any) -> None:
     figures: list[Path] = []
     if result.summary is not None and not args.no_figures:
         from fleet.report import write_figures
@@ -136,17 +145,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     _print_result(result.out_dir, result.summary, figures)
     for failure in result.failures:
         print(f"error: {failure}", file=sys.stderr)
-    return result.exit_code
 
 
 def _print_result(out_dir: Path, summary: dict[str, Any] | None, figures: list[Path]) -> None:
     if summary is None:
         print(f"run folder: {out_dir} (no summary: the world did not finish)")
         return
-    print(f"outcome: {summary['outcome']}  ticks: {summary['ticks_completed']}/"
-          f"{summary['ticks_planned']}  wall: {summary['wall_time_s']}")
+    print(f"outcome: {summary['outcome']}  ticks: {summary.get('ticks_completed')}/"
+          f"{summary.get('ticks_planned')}  wall: {summary.get('wall_time_s')}")
+    if summary.get("error"):
+        print(f"error:   {summary['error']}")
+    if summary.get("data_refused"):
+        print(f"refused: {summary.get('refused')} {summary.get('invalid_messages')}")
     print(f"{'pair':>8} {'final E':>12} {'max E>20s':>12} {'max ellipse':>12} {'settle s':>9}")
-    for name, pair in summary["pairs"].items():
+    for name, pair in summary.get("pairs", {}).items():
         settle = pair["settling_time_E_below_0.05"]
         print(f"{name:>8} {pair['final_E']:12.3e} {pair['max_E_after_20s']:12.3e} "
               f"{pair['max_ellipse']:12.4f} {settle if settle is not None else '-':>9}")
@@ -228,13 +240,17 @@ def cmd_report(args: argparse.Namespace) -> int:
     from fleet.report import write_figures
 
     run_dir = Path(args.run)
-    if run_dir.suffix == ".mcap":
-        from fleet.report import report_from_mcap
+    try:
+        if run_dir.suffix == ".mcap":
+            from fleet.report import report_from_mcap
 
-        run_dir, figures = report_from_mcap(run_dir)
-        print(f"rebuilt from the recording alone: {run_dir}")
-    else:
-        figures = write_figures(run_dir)
+            run_dir, figures = report_from_mcap(run_dir)
+            print(f"rebuilt from the recording alone: {run_dir}")
+        else:
+            figures = write_figures(run_dir)
+    except (ValueError, OSError, EOFError) as exc:  # a cut recording, a missing table
+        print(f"error: {args.run}: cannot report: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
     if args.animate:
         from fleet.animate import write_animation
 
@@ -348,7 +364,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="run a scenario: the world and every robot as processes")
     _scenario_args(p)
-    p.add_argument("--out", type=Path, help="run folder (default runs/<name>-<time>)")
+    p.add_argument("--out", type=Path, help="run folder (default runs/<name>-<time>); "
+                                            "refused if it holds files, unless --force")
+    p.add_argument("--force", action="store_true",
+                   help="clear the --out run folder of an earlier run first")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip drawing the figures")
     p.add_argument("--router", action="store_true",
@@ -484,10 +503,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
+        args = build_parser().parse_args(argv)
+        logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                            format="%(asctime)s %(name)s %(levelname)s %(message)s")
         return args.func(args)
     except ConfigError as exc:
         print(f"config error: {exc}", file=sys.stderr)

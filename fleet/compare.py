@@ -105,7 +105,7 @@ def run_compare(config_path: str, controllers: Sequence[str], out_dir: Path, *,
     for name, setting in runs:
         run_dir = out_dir / name.replace(":", "--").replace("/", "_")
         args = [sys.executable, "-m", "fleet", "run", config_path, "--out", str(run_dir),
-                "--quiet", "--no-figures", "--set", setting]
+                "--quiet", "--no-figures", "--force", "--set", setting]
         for key, value in (overrides or {}).items():
             args += ["--set", f"{key}={json.dumps(value)}"]
         if show_progress:

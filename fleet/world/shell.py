@@ -45,7 +45,6 @@ from fleet.wire.contract import (
     Keys,
     MessageError,
     decode_controller_errors,
-    decode_stats,
     encode_control,
     newest,
 )
@@ -53,6 +52,7 @@ from fleet.world.answers import Answer, Answers
 from fleet.world.backend import WorldBackend
 from fleet.world.can_side import CanSide
 from fleet.world.events import EventLog
+from fleet.world.guard import RouterLost, RouterWatch, WorldGuard
 from fleet.world.sensing import SensorSide
 from fleet.world.summary import WorldStats, build_summary, status_snapshot
 
@@ -95,6 +95,8 @@ class WorldNode:
         self.answers = Answers(keys, self.robot_ids, config.clock == "realtime", self.counters,
                                self.stats, self.inbox, self.active)
         self.lock = self.answers.lock
+        self.guard = WorldGuard(config, keys, list(self.robot_ids))  # issue 15: what is refused
+        self.answers.guard, self.answers.held_tick = self.guard, lambda r: self.held[r].tick
         self.tick_walls: list[float] = []  # perf_counter at the end of every tick
         self.can: CanSide | None = None
 
@@ -118,14 +120,11 @@ class WorldNode:
                               f"robot:{robot}" if robot else "world", claim_key=key,
                               **({"refusal": refusal} if refusal else {}))
         elif kind == "stats":
-            try:
-                robot, links, last_error = decode_stats(key, payload)
-                self.controller_errors[robot] = decode_controller_errors(key, payload)
-            except MessageError as exc:
-                log.warning("dropped invalid stats: %s", exc)
-                return
-            self.robot_stats[robot] = links
-            self.robot_errors[robot] = last_error
+            got = self.guard.stats(key, payload)  # identity from the key, else refused
+            if got is not None:
+                robot, self.robot_stats[robot], self.robot_errors[robot] = got
+                with contextlib.suppress(MessageError):
+                    self.controller_errors[robot] = decode_controller_errors(key, payload)
 
     def _handle_liveliness(self, kind: str, key: str) -> None:
         try:
@@ -146,6 +145,8 @@ class WorldNode:
         self.active.discard(robot)
         # A dead robot's wheels get no more commands: it stands where it died.
         self.held[robot] = Command(self.answers.tick, t, 0.0, 0.0)
+        if not scheduled and self.guard.router is not None and self.guard.router.lost():
+            raise RouterLost(f"the world lost its router at t={t:.3f} s (tick {self.answers.tick})")
         self.events.event(t, "robot_killed" if scheduled else "robot_lost", f"robot:{robot}")
         if not scheduled:
             # The run goes on without it, as a real column would, and ends in error.
@@ -192,6 +193,8 @@ class WorldNode:
         with contextlib.ExitStack() as stack:
             enter = stack.enter_context
             enter(self.events)
+            self.guard.router = RouterWatch(session)  # issue 15: a lost router is no lost robot
+            enter(session.declare_subscriber(self.keys.control(), self.guard.on_control))
             answer = self.answers.callback
             enter(session.declare_subscriber(self.keys.all_commands(), answer("cmd")))
             if self.backend.kind.can_wheels:
@@ -234,14 +237,18 @@ class WorldNode:
                 self._run_clock(sensors, startup_timeout)
             except RunStopped as exc:
                 outcome, error = "stopped", f"stopped by {exc}"
+            except RouterLost as exc:
+                outcome, error = "router_lost", str(exc)
             except RobotLost as exc:
                 outcome, error = "robot_lost", str(exc)
             finally:
                 if self.lost and outcome == "completed":
                     outcome, error = "robot_lost", "; ".join(self.lost.values())
+                outcome, error = self.guard.verdict(outcome, error)
                 self.answers.running = False
                 sim_wall = time.monotonic() - t_sim
             reporting = everyone & self.alive  # those alive now answer at once
+            self.guard.sent_end = True  # the control messages heard from now on are ours
             control.put(encode_control(ControlMsg("end", self.answers.tick)))
             with contextlib.suppress(RunStopped, RobotLost):
                 self._wait(lambda: set(self.robot_stats) >= reporting, STATS_TIMEOUT_S)
@@ -255,6 +262,7 @@ class WorldNode:
                 controller_errors=self.controller_errors,
                 sensor_faults=sensors.faults, backend=self.backend)
             summary["robots_rejoined"] = self.rejoined
+            summary.update(self.guard.summary(summary["links"]))  # issue 15: data_refused, ...
             self.recorder.write_summary(summary)
             return summary
 

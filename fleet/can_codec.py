@@ -6,7 +6,8 @@ the emulator is swapped for hardware. Payloads are laid out by ``fleet/odrive.db
 encoded/decoded by cantools only, so the DBC is the single source of truth for the layout.
 
 Identifiers are 11-bit standard ids ``node_id << 5 | cmd_id`` (node 0..63, cmd 0..31). The DBC
-describes node 0; frames for other nodes reuse the node-0 layout selected by ``cmd_id``.
+is the template for node 0; frames for other nodes reuse its layout selected by ``cmd_id``
+(``fleet.dbc`` writes a run's DBC with every node's messages, for tools that need no mask).
 
 Error bits follow ODrive firmware 0.6 (``ODriveError``, the ``Axis_Error`` field of the 0.6
 heartbeat whose layout, with Procedure_Result and Trajectory_Done_Flag, the DBC mirrors):
@@ -34,8 +35,12 @@ from cantools.database.can import Message as DbcMessage
 
 CMD_HEARTBEAT = 0x001
 CMD_ESTOP = 0x002
+CMD_SET_AXIS_STATE = 0x007
 CMD_GET_ENCODER_ESTIMATES = 0x009
+CMD_SET_CONTROLLER_MODE = 0x00B
 CMD_SET_INPUT_VEL = 0x00D
+CMD_SET_LIMITS = 0x00F
+CMD_CLEAR_ERRORS = 0x018
 
 MAX_NODE_ID = 0x3F
 MAX_CMD_ID = 0x1F
@@ -50,6 +55,11 @@ ESTOP_REQUESTED = 0x02000000
 AXIS_STATE_UNDEFINED = 0
 AXIS_STATE_IDLE = 1
 AXIS_STATE_CLOSED_LOOP_CONTROL = 8
+
+# ODrive ControlMode / InputMode values (Set_Controller_Mode).
+CONTROL_MODE_VELOCITY = 2
+INPUT_MODE_PASSTHROUGH = 1
+INPUT_MODE_VEL_RAMP = 2
 
 FLOAT32_MAX = 3.4028234663852886e38
 
@@ -145,11 +155,14 @@ def _check_float32(name: str, value: float) -> float:
     return x
 
 
-def _encode(
-    node_id: int, cmd_id: int, signals: dict[str, float | int], timestamp: float
+def encode_message(
+    node_id: int, cmd_id: int, signals: dict[str, float | int], timestamp: float = 0.0
 ) -> can.Message:
-    db_msg = load_database().get_message_by_frame_id(cmd_id)
+    """Any template message for ``node_id``, its signals by DBC name (cantools, strict)."""
     arb = arbitration_id(node_id, cmd_id)
+    db_msg = _message_for_cmd(cmd_id)
+    if db_msg is None:
+        raise ValueError(f"cmd 0x{cmd_id:02X} is not in the DBC")
     try:
         data = db_msg.encode(signals, scaling=True, strict=True)
     except (cantools.database.EncodeError, ValueError, KeyError) as exc:
@@ -172,7 +185,7 @@ def encode_set_input_vel(
         "Input_Vel": _check_float32("vel_rev_s", vel_rev_s),
         "Input_Torque_FF": _check_float32("torque_ff", torque_ff),
     }
-    return _encode(node_id, CMD_SET_INPUT_VEL, signals, timestamp)
+    return encode_message(node_id, CMD_SET_INPUT_VEL, signals, timestamp)
 
 
 def encode_heartbeat(
@@ -191,7 +204,7 @@ def encode_heartbeat(
         "Procedure_Result": _check_int("procedure_result", procedure_result, 0xFF),
         "Trajectory_Done_Flag": 1 if trajectory_done else 0,
     }
-    return _encode(node_id, CMD_HEARTBEAT, signals, timestamp)
+    return encode_message(node_id, CMD_HEARTBEAT, signals, timestamp)
 
 
 def encode_encoder_estimates(
@@ -202,12 +215,31 @@ def encode_encoder_estimates(
         "Pos_Estimate": _check_float32("pos_rev", pos_rev),
         "Vel_Estimate": _check_float32("vel_rev_s", vel_rev_s),
     }
-    return _encode(node_id, CMD_GET_ENCODER_ESTIMATES, signals, timestamp)
+    return encode_message(node_id, CMD_GET_ENCODER_ESTIMATES, signals, timestamp)
 
 
 def encode_estop(node_id: int, *, timestamp: float = 0.0) -> can.Message:
     """Estop: zero-length frame that disarms the axis and latches ESTOP_REQUESTED."""
-    return _encode(node_id, CMD_ESTOP, {}, timestamp)
+    return encode_message(node_id, CMD_ESTOP, {}, timestamp)
+
+
+def encode_set_axis_state(node_id: int, state: int, *, timestamp: float = 0.0) -> can.Message:
+    """Set_Axis_State: request CLOSED_LOOP_CONTROL (arm) or IDLE (disarm)."""
+    signals = {"Axis_Requested_State": _check_int("state", state, 0xFFFFFFFF)}
+    return encode_message(node_id, CMD_SET_AXIS_STATE, signals, timestamp)
+
+
+def encode_set_controller_mode(node_id: int, control_mode: int, input_mode: int, *,
+                               timestamp: float = 0.0) -> can.Message:
+    """Set_Controller_Mode: control mode (2 = velocity) and input mode (1 passthrough, 2 ramp)."""
+    signals = {"Control_Mode": _check_int("control_mode", control_mode, 0xFFFFFFFF),
+               "Input_Mode": _check_int("input_mode", input_mode, 0xFFFFFFFF)}
+    return encode_message(node_id, CMD_SET_CONTROLLER_MODE, signals, timestamp)
+
+
+def encode_clear_errors(node_id: int, *, timestamp: float = 0.0) -> can.Message:
+    """Clear_Errors: the axis' error bits back to 0 (Identify 0: no LED blinking)."""
+    return encode_message(node_id, CMD_CLEAR_ERRORS, {"Identify": 0}, timestamp)
 
 
 # ---------------------------------------------------------------------------------------------

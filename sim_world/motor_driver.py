@@ -1,5 +1,12 @@
 """Pure model of ODrive axes driven over CAN Simple: no clock, no bus, no I/O.
 
+Lifecycle as ODrive firmware 0.6 has it: an axis boots IDLE and ignores Set_Input_Vel until
+the host requests CLOSED_LOOP_CONTROL with Set_Axis_State (0x007); Set_Controller_Mode
+(0x00B) takes velocity control with passthrough or vel-ramp input, Set_Limits (0x00F) the
+velocity limit, Clear_Errors (0x018) the error bits, Estop (0x002) disarms and latches. A
+watchdog trip, an Estop or a hardware fault (``DriverConfig.faults``) drops the axis to IDLE
+with the error bit in its heartbeat.
+
 Why: the emulator must make the robots' wheel drives behave like the real ones at the frame
 level -- refusing malformed frames, saturating at the velocity limit, stopping on a silent
 bus (watchdog), latching an Estop and reporting all of it in heartbeats -- so that the
@@ -26,8 +33,15 @@ import can
 from fleet.can_codec import (
     AXIS_STATE_CLOSED_LOOP_CONTROL,
     AXIS_STATE_IDLE,
+    CMD_CLEAR_ERRORS,
     CMD_ESTOP,
+    CMD_SET_AXIS_STATE,
+    CMD_SET_CONTROLLER_MODE,
     CMD_SET_INPUT_VEL,
+    CMD_SET_LIMITS,
+    CONTROL_MODE_VELOCITY,
+    INPUT_MODE_PASSTHROUGH,
+    INPUT_MODE_VEL_RAMP,
     ESTOP_REQUESTED,
     MAX_NODE_ID,
     MAX_STANDARD_ID,
@@ -50,6 +64,11 @@ REASON_VELOCITY_OUT_OF_RANGE = "velocity_out_of_range"
 REASON_ESTOPPED = "estopped"
 REASON_WATCHDOG_LATCHED = "watchdog_latched"
 REASON_NOT_A_COMMAND = "not_a_command"
+REASON_AXIS_IDLE = "axis_idle"  # Set_Input_Vel to an axis not in CLOSED_LOOP_CONTROL
+REASON_ARM_REFUSED = "arm_refused"  # closed loop requested while an error is active
+REASON_UNSUPPORTED_STATE = "unsupported_state"
+REASON_UNSUPPORTED_MODE = "unsupported_mode"
+REASON_BAD_LIMITS = "bad_limits"
 
 # Slack for float comparisons of accumulated simulation times (s).
 TIME_EPS = 1e-9
@@ -94,8 +113,11 @@ class DriverConfig:
     - ``quantum_rev_s``: resolution of the applied velocity (rev/s), 0 = continuous.
     - ``heartbeat_period``: heartbeat (and encoder) broadcast period (s).
     - ``watchdog_latch``: True = real-ODrive behaviour, the axis stays IDLE after a watchdog
-      trip (until :meth:`MotorDriver.clear_errors`); False (default) = the next valid command
-      clears the bit and resumes, modelling a transient comms outage.
+      trip (until Clear_Errors and a closed-loop request); False (default) = the next valid
+      command clears the bit and resumes, modelling a transient comms outage.
+    - ``vel_ramp_rate``: rev/s^2 of the VEL_RAMP input mode.
+    - ``faults``: ``(at, error_bit)`` hardware faults: from time ``at`` on the bit is active
+      and the condition persists (Clear_Errors cannot clear it, closed loop is refused).
     """
 
     node_id: int
@@ -106,6 +128,8 @@ class DriverConfig:
     heartbeat_period: float = 0.1
     reject_factor: float = 2.0
     watchdog_latch: bool = False
+    vel_ramp_rate: float = 20.0
+    faults: tuple[tuple[float, int], ...] = ()
 
     def __post_init__(self) -> None:
         node = self.node_id
@@ -116,6 +140,11 @@ class DriverConfig:
         _check_real("lag_tau", self.lag_tau, nonneg=True)
         _check_real("quantum_rev_s", self.quantum_rev_s, nonneg=True)
         _check_real("heartbeat_period", self.heartbeat_period, positive=True)
+        _check_real("vel_ramp_rate", self.vel_ramp_rate, positive=True)
+        for at, bit in self.faults:
+            _check_real("faults.at", at)
+            if isinstance(bit, bool) or not isinstance(bit, int) or not 0 < bit <= 0xFFFFFFFF:
+                raise ValueError(f"faults: error bit must be an int in 1..0xFFFFFFFF, got {bit!r}")
         if _check_real("reject_factor", self.reject_factor) < 1.0:
             raise ValueError(f"reject_factor must be >= 1, got {self.reject_factor!r}")
         if self.quantum_rev_s > self.vel_limit_rev_s:
@@ -128,10 +157,12 @@ class DriverConfig:
 class MotorDriver:
     """One ODrive axis in velocity control, fed CAN frames and stepped in time.
 
-    Starts in CLOSED_LOOP_CONTROL with a zero set-point; the watchdog arms at the first valid
-    Set_Input_Vel (a drive nobody has commanded yet is simply at rest, not in error).
+    Boots IDLE (velocity control, passthrough input); a Set_Axis_State CLOSED_LOOP_CONTROL
+    arms it with a zero set-point; the watchdog arms at the first valid Set_Input_Vel after
+    (a drive nobody has commanded yet is simply at rest, not in error).
 
-    Counters: ``accepted`` (frames acted upon: Set_Input_Vel, Estop), ``rejected`` (Counter of
+    Counters: ``accepted`` (frames acted upon: Set_Input_Vel, Estop), ``lifecycle`` (taken
+    Set_Axis_State, Set_Controller_Mode, Set_Limits, Clear_Errors), ``rejected`` (Counter of
     reasons, never including ``other_node``), ``other_node`` (frames for other axes),
     ``saturations`` (accepted commands clipped to the limit), ``watchdog_trips``, and
     ``max_command_ratio`` (largest |Input_Vel| / vel_limit over every decodable Set_Input_Vel
@@ -142,13 +173,20 @@ class MotorDriver:
         self.config = config
         self.rejected: Counter[str] = Counter()
         self.accepted = 0
+        self.lifecycle = 0
         self.saturations = 0
         self.other_node = 0
         self.watchdog_trips = 0
         self.max_command_ratio = 0.0
         self.axis_error = 0
-        self.axis_state = AXIS_STATE_CLOSED_LOOP_CONTROL
+        self.axis_state = AXIS_STATE_IDLE
+        self.control_mode = CONTROL_MODE_VELOCITY
+        self.input_mode = INPUT_MODE_PASSTHROUGH
+        self.vel_limit_rev_s = config.vel_limit_rev_s  # Set_Limits changes it
+        self.current_limit = math.inf
+        self.fault_bits = 0  # persistent hardware faults that have struck
         self.target_rev_s = 0.0  # set-point after saturation
+        self._ramp_state = 0.0  # VEL_RAMP: the ramped set-point
         self.applied_rev_s = 0.0  # velocity applied during the last step
         self.pos_rev = 0.0
         self._lag_state = 0.0
@@ -176,8 +214,10 @@ class MotorDriver:
 
         The reason is a FrameError reason from :func:`fleet.can_codec.decode_frame` or one of
         ``other_node`` (not counted in ``rejected``), ``velocity_out_of_range``, ``estopped``,
-        ``watchdog_latched``, ``not_a_command`` (a decodable frame an axis does not consume,
-        e.g. a Heartbeat). A refused frame leaves the set-point and the watchdog untouched.
+        ``watchdog_latched``, ``axis_idle`` (a set-point to a disarmed axis), ``arm_refused``
+        (closed loop requested while an error is active), ``unsupported_state``,
+        ``unsupported_mode``, ``bad_limits``, ``not_a_command`` (a decodable frame an axis
+        does not consume, e.g. a Heartbeat). A refused frame leaves the set-point and the watchdog untouched.
         ``msg.timestamp`` is ignored; ``now`` is the time base.
         """
         now = _check_real("now", now)
@@ -189,14 +229,21 @@ class MotorDriver:
             frame = decode_frame(msg)
         except FrameError as exc:
             return self._reject(exc.reason)
-        if frame.cmd_id == CMD_ESTOP:
-            self._estop()
-            self.accepted += 1
+        self._strike_faults(now)
+        lifecycle = self._LIFECYCLE.get(frame.cmd_id)
+        if lifecycle is not None:
+            reason = lifecycle(self, frame.signals)
+            if reason is not None:
+                return self._reject(reason)
+            if frame.cmd_id == CMD_ESTOP:
+                self.accepted += 1
+            else:
+                self.lifecycle += 1
             return None
         if frame.cmd_id != CMD_SET_INPUT_VEL:
             return self._reject(REASON_NOT_A_COMMAND)
         vel = float(frame.signals["Input_Vel"])
-        limit = self.config.vel_limit_rev_s
+        limit = self.vel_limit_rev_s
         self.max_command_ratio = max(self.max_command_ratio, abs(vel) / limit)
         if self.estopped:
             return self._reject(REASON_ESTOPPED)
@@ -205,8 +252,11 @@ class MotorDriver:
         if self.axis_error & WATCHDOG_TIMER_EXPIRED:
             if self.config.watchdog_latch:
                 return self._reject(REASON_WATCHDOG_LATCHED)
-            self.axis_error &= ~WATCHDOG_TIMER_EXPIRED
-            self.axis_state = AXIS_STATE_CLOSED_LOOP_CONTROL
+            if self.axis_error == WATCHDOG_TIMER_EXPIRED:
+                self.axis_error = 0
+                self.axis_state = AXIS_STATE_CLOSED_LOOP_CONTROL
+        if self.axis_state != AXIS_STATE_CLOSED_LOOP_CONTROL:
+            return self._reject(REASON_AXIS_IDLE)
         if abs(vel) > limit:
             vel = math.copysign(limit, vel)
             self.saturations += 1
@@ -215,24 +265,79 @@ class MotorDriver:
         self.accepted += 1
         return None
 
-    def _disarm(self, error_bit: int) -> None:
-        self.axis_error |= error_bit
-        self.axis_state = AXIS_STATE_IDLE
+    # Lifecycle commands: each returns None (done) or the reason it is refused.
+
+    def _on_estop(self, _signals: dict[str, float | int]) -> str | None:
+        self._disarm(ESTOP_REQUESTED)
+        return None
+
+    def _on_clear_errors(self, _signals: dict[str, float | int]) -> str | None:
+        # A fault whose cause persists is active again at once, as on the hardware.
+        self.axis_error = self.fault_bits
+        return None
+
+    def _on_set_axis_state(self, signals: dict[str, float | int]) -> str | None:
+        requested = int(signals["Axis_Requested_State"])
+        if requested == AXIS_STATE_IDLE:
+            self._disarm(0)
+            return None
+        if requested != AXIS_STATE_CLOSED_LOOP_CONTROL:
+            return REASON_UNSUPPORTED_STATE
+        if self.axis_error:
+            return REASON_ARM_REFUSED
+        if self.axis_state != AXIS_STATE_CLOSED_LOOP_CONTROL:
+            self._zero_setpoint()
+            self.axis_state = AXIS_STATE_CLOSED_LOOP_CONTROL
+        return None
+
+    def _on_set_controller_mode(self, signals: dict[str, float | int]) -> str | None:
+        if int(signals["Control_Mode"]) != CONTROL_MODE_VELOCITY or int(
+                signals["Input_Mode"]) not in (INPUT_MODE_PASSTHROUGH, INPUT_MODE_VEL_RAMP):
+            return REASON_UNSUPPORTED_MODE
+        self.input_mode = int(signals["Input_Mode"])
+        return None
+
+    def _on_set_limits(self, signals: dict[str, float | int]) -> str | None:
+        vel_limit, current = float(signals["Velocity_Limit"]), float(signals["Current_Limit"])
+        if not (vel_limit > 0.0 and current > 0.0):
+            return REASON_BAD_LIMITS
+        self.vel_limit_rev_s, self.current_limit = vel_limit, current
+        if abs(self.target_rev_s) > vel_limit:
+            self.target_rev_s = math.copysign(vel_limit, self.target_rev_s)
+        return None
+
+    _LIFECYCLE = {CMD_ESTOP: _on_estop, CMD_CLEAR_ERRORS: _on_clear_errors,
+                  CMD_SET_AXIS_STATE: _on_set_axis_state,
+                  CMD_SET_CONTROLLER_MODE: _on_set_controller_mode,
+                  CMD_SET_LIMITS: _on_set_limits}
+
+    def _zero_setpoint(self) -> None:
         self.target_rev_s = 0.0
+        self._ramp_state = 0.0
         self._lag_state = 0.0
         self.applied_rev_s = 0.0
         self._last_feed = None
 
-    def _estop(self) -> None:
-        self._disarm(ESTOP_REQUESTED)
+    def _disarm(self, error_bit: int) -> None:
+        self.axis_error |= error_bit
+        self.axis_state = AXIS_STATE_IDLE
+        self._zero_setpoint()
+
+    def _strike_faults(self, now: float) -> None:
+        """Hardware faults whose time has come disarm the axis (once each)."""
+        for at, bit in self.config.faults:
+            if now >= at - TIME_EPS and not self.fault_bits & bit:
+                self.fault_bits |= bit
+                self._disarm(bit)
 
     def clear_errors(self) -> None:
-        """Out-of-band reset (like ODrive's Clear_Errors + closed-loop request): zero set-point."""
-        self.axis_error = 0
-        self.axis_state = AXIS_STATE_CLOSED_LOOP_CONTROL
-        self.target_rev_s = 0.0
-        self._lag_state = 0.0
-        self._last_feed = None
+        """Out-of-band reset (like ODrive's Clear_Errors + closed-loop request): zero set-point.
+
+        Persistent faults stay active: the axis then stays IDLE."""
+        self.axis_error = self.fault_bits
+        self._zero_setpoint()
+        if not self.axis_error:
+            self.axis_state = AXIS_STATE_CLOSED_LOOP_CONTROL
 
     # -- time ----------------------------------------------------------------------------
 
@@ -241,7 +346,7 @@ class MotorDriver:
         if q <= 0.0:
             return vel
         out = math.copysign(math.floor(abs(vel) / q + 0.5) * q, vel)
-        limit = self.config.vel_limit_rev_s
+        limit = self.vel_limit_rev_s
         if abs(out) > limit + TIME_EPS * q:
             out = math.copysign(math.floor(limit / q) * q, vel)
         return out
@@ -260,6 +365,7 @@ class MotorDriver:
         now = _check_real("now", now)
         dt = _check_real("dt", dt, positive=True)
         cfg = self.config
+        self._strike_faults(now)
         if (
             self._last_feed is not None
             and self.axis_state == AXIS_STATE_CLOSED_LOOP_CONTROL
@@ -271,6 +377,12 @@ class MotorDriver:
             self.applied_rev_s = 0.0
             return 0.0
         u = self.target_rev_s
+        if self.input_mode == INPUT_MODE_VEL_RAMP:
+            # The step average of the ramp (exact unless it reaches the target mid-step).
+            start = self._ramp_state
+            step = cfg.vel_ramp_rate * dt
+            self._ramp_state = start + max(-step, min(step, u - start))
+            u = 0.5 * (start + self._ramp_state)
         if cfg.lag_tau > 0.0:
             decay = math.exp(-dt / cfg.lag_tau)
             x0 = self._lag_state
@@ -294,6 +406,7 @@ class MotorDriver:
 
     def heartbeat(self, now: float) -> can.Message:
         """Heartbeat with the current error bits and state; marks it as sent at ``now``."""
+        self._strike_faults(now)
         msg = encode_heartbeat(self.node_id, self.axis_error, self.axis_state, timestamp=now)
         self._last_heartbeat = now
         return msg
@@ -359,6 +472,19 @@ class DifferentialDrive:
             encode_set_input_vel(self.right.node_id, rad_s_to_rev_s(omega_r), timestamp=now),
         ]
 
+    def status_frames(self, now: float) -> list[can.Message]:
+        """Heartbeat + encoder estimates of both axes now, due or not.
+
+        For the world's stopped clock (start-up, a restart, the end): no simulated time
+        passes there, so the next cyclic heartbeat would never come; this is the one it
+        would send. It restarts each axis' heartbeat cycle at ``now``.
+        """
+        out: list[can.Message] = []
+        for axis in (self.left, self.right):
+            out.append(axis.heartbeat(now))
+            out.append(axis.encoder_estimates(now))
+        return out
+
     def due_frames(self, now: float) -> list[can.Message]:
         """Heartbeat + encoder estimates of each axis whose heartbeat is due at ``now``."""
         out: list[can.Message] = []
@@ -377,6 +503,11 @@ class DifferentialDrive:
     def accepted(self) -> int:
         """Frames acted upon by either axis."""
         return self.left.accepted + self.right.accepted
+
+    @property
+    def lifecycle(self) -> int:
+        """Lifecycle commands taken by either axis."""
+        return self.left.lifecycle + self.right.lifecycle
 
     @property
     def saturations(self) -> int:

@@ -45,8 +45,12 @@ def test_dbc_loads_from_file_and_as_package_data() -> None:
     assert layout == {
         "Heartbeat": (0x001, 8, False),
         "Estop": (0x002, 0, False),
+        "Set_Axis_State": (0x007, 8, False),
         "Get_Encoder_Estimates": (0x009, 8, False),
+        "Set_Controller_Mode": (0x00B, 8, False),
         "Set_Input_Vel": (0x00D, 8, False),
+        "Set_Limits": (0x00F, 8, False),
+        "Clear_Errors": (0x018, 1, False),
     }
     vel = db.get_message_by_name("Set_Input_Vel")
     assert all(
@@ -60,7 +64,7 @@ def test_dbc_loads_from_file_and_as_package_data() -> None:
         ("Axis_Error", 0, 32),
         ("Axis_State", 32, 8),
     ]
-    assert len(cc.load_database().messages) == 4
+    assert len(cc.load_database().messages) == 8
 
 
 def test_set_input_vel_payload_is_little_endian_float32() -> None:

@@ -16,10 +16,24 @@ from sim_world.motor_driver import DifferentialDrive, DriverConfig, MotorDriver,
 LIMIT = 2.0  # rev/s
 
 
-def make(**kw: object) -> MotorDriver:
+def arm(driver: MotorDriver, now: float = 0.0) -> None:
+    """The host's start-up, as the robots send it: clear, velocity mode, closed loop."""
+    node = driver.node_id
+    for msg in (cc.encode_clear_errors(node),
+                cc.encode_set_controller_mode(node, cc.CONTROL_MODE_VELOCITY,
+                                              cc.INPUT_MODE_PASSTHROUGH),
+                cc.encode_set_axis_state(node, cc.AXIS_STATE_CLOSED_LOOP_CONTROL)):
+        assert driver.handle(msg, now) is None
+
+
+def make(armed: bool = True, **kw: object) -> MotorDriver:
+    """An axis; ``armed`` puts it in closed loop the way a host does, with frames."""
     params: dict[str, object] = {"node_id": 1, "vel_limit_rev_s": LIMIT}
     params.update(kw)
-    return MotorDriver(DriverConfig(**params))  # type: ignore[arg-type]
+    driver = MotorDriver(DriverConfig(**params))  # type: ignore[arg-type]
+    if armed:
+        arm(driver)
+    return driver
 
 
 def vel(node: int, value: float) -> can.Message:
@@ -302,12 +316,11 @@ def test_heartbeat_schedule() -> None:
 
 
 def make_drive(limit: float = LIMIT) -> DifferentialDrive:
-    return DifferentialDrive(
-        MotorDriver(DriverConfig(node_id=0, vel_limit_rev_s=limit)),
-        MotorDriver(DriverConfig(node_id=1, vel_limit_rev_s=limit)),
-        wheel_radius=0.05,
-        track=0.3,
-    )
+    left = MotorDriver(DriverConfig(node_id=0, vel_limit_rev_s=limit))
+    right = MotorDriver(DriverConfig(node_id=1, vel_limit_rev_s=limit))
+    arm(left)
+    arm(right)
+    return DifferentialDrive(left, right, wheel_radius=0.05, track=0.3)
 
 
 @settings(max_examples=100)
@@ -369,3 +382,105 @@ def test_drive_rejects_shared_node() -> None:
         )
     with pytest.raises(ValueError, match="track"):
         DifferentialDrive(axis, MotorDriver(DriverConfig(node_id=4, vel_limit_rev_s=1.0)), 0.05, 0)
+
+
+# -- lifecycle (ODrive firmware 0.6) ---------------------------------------------------------
+
+
+def test_boots_idle_and_moves_only_after_the_hosts_requests() -> None:
+    d = make(armed=False)
+    assert heartbeat_signals(d, 0.0)["Axis_State"] == cc.AXIS_STATE_IDLE
+    assert d.handle(vel(1, 1.0), 0.0) == "axis_idle"  # ignored, as the hardware does
+    assert d.advance(0.0, 0.01) == 0.0 and d.pos_rev == 0.0
+    assert d.handle(cc.encode_clear_errors(1), 0.01) is None
+    assert d.handle(cc.encode_set_controller_mode(1, cc.CONTROL_MODE_VELOCITY,
+                                                  cc.INPUT_MODE_PASSTHROUGH), 0.01) is None
+    assert d.handle(vel(1, 1.0), 0.01) == "axis_idle"  # still IDLE: not requested yet
+    assert d.advance(0.01, 0.01) == 0.0
+    assert d.handle(cc.encode_set_axis_state(1, cc.AXIS_STATE_CLOSED_LOOP_CONTROL), 0.02) is None
+    assert heartbeat_signals(d, 0.02)["Axis_State"] == cc.AXIS_STATE_CLOSED_LOOP_CONTROL
+    assert d.advance(0.02, 0.01) == 0.0  # armed with a zero set-point, not the ignored one
+    assert d.handle(vel(1, 1.0), 0.03) is None
+    assert d.advance(0.03, 0.01) == 1.0
+    assert d.lifecycle == 3 and d.accepted == 1 and d.rejected == {"axis_idle": 2}
+
+
+def test_idle_request_disarms_without_error() -> None:
+    d = make()
+    d.handle(vel(1, 1.0), 0.0)
+    assert d.handle(cc.encode_set_axis_state(1, cc.AXIS_STATE_IDLE), 0.0) is None
+    assert d.advance(0.0, 0.01) == 0.0
+    hb = heartbeat_signals(d, 0.01)
+    assert (hb["Axis_State"], hb["Axis_Error"]) == (cc.AXIS_STATE_IDLE, 0)
+    for k in range(50):  # a disarmed axis has no watchdog to trip
+        d.advance(0.01 * k, 0.01)
+    assert d.watchdog_trips == 0
+
+
+@pytest.mark.parametrize(("msg", "reason"), [
+    (cc.encode_set_controller_mode(1, 3, cc.INPUT_MODE_PASSTHROUGH), "unsupported_mode"),
+    (cc.encode_set_controller_mode(1, cc.CONTROL_MODE_VELOCITY, 5), "unsupported_mode"),
+    (cc.encode_set_axis_state(1, 3), "unsupported_state"),
+    (cc.encode_message(1, cc.CMD_SET_LIMITS, {"Velocity_Limit": 0.0, "Current_Limit": 5.0}),
+     "bad_limits"),
+])
+def test_unsupported_lifecycle_requests_are_refused(msg: can.Message, reason: str) -> None:
+    d = make(armed=False)
+    assert d.handle(msg, 0.0) == reason
+    assert d.axis_state == cc.AXIS_STATE_IDLE
+
+
+def test_set_limits_lowers_the_saturation() -> None:
+    d = make()
+    limits = {"Velocity_Limit": 0.5, "Current_Limit": 8.0}
+    assert d.handle(cc.encode_message(1, cc.CMD_SET_LIMITS, limits), 0.0) is None
+    assert d.handle(vel(1, 0.9), 0.0) is None
+    assert d.saturations == 1
+    assert d.advance(0.0, 0.01) == 0.5
+    assert d.current_limit == 8.0
+
+
+def test_vel_ramp_input_mode_ramps_the_set_point() -> None:
+    d = make(vel_ramp_rate=10.0)
+    assert d.handle(cc.encode_set_controller_mode(1, cc.CONTROL_MODE_VELOCITY,
+                                                  cc.INPUT_MODE_VEL_RAMP), 0.0) is None
+    d.handle(vel(1, 1.0), 0.0)
+    speeds = [d.advance(0.01 * k, 0.01) for k in range(15)]
+    # 10 rev/s^2: 0.1 rev/s more each 10 ms step (step averages), then the set-point.
+    assert speeds[:3] == pytest.approx([0.05, 0.15, 0.25])
+    assert speeds[9] == pytest.approx(0.95) and speeds[12] == pytest.approx(1.0)
+
+
+def test_a_fault_drops_the_axis_to_idle_and_persists_through_clear_errors() -> None:
+    bit = 0x20  # DRV_FAULT
+    d = make(faults=((0.05, bit),))
+    t = 0.0
+    for _ in range(5):
+        d.handle(vel(1, 1.0), t)
+        assert d.advance(t, 0.01) == 1.0
+        t += 0.01
+    d.handle(vel(1, 1.0), t)
+    assert d.advance(t, 0.01) == 0.0  # the step at t = 0.05 already stopped
+    hb = heartbeat_signals(d, t)
+    assert (hb["Axis_State"], hb["Axis_Error"]) == (cc.AXIS_STATE_IDLE, bit)
+    assert d.handle(cc.encode_clear_errors(1), t) is None
+    assert d.handle(cc.encode_set_axis_state(1, cc.AXIS_STATE_CLOSED_LOOP_CONTROL), t) \
+        == "arm_refused"
+    assert heartbeat_signals(d, t)["Axis_Error"] == bit
+
+
+def test_a_fault_at_boot_never_lets_the_axis_arm() -> None:
+    d = make(armed=False, faults=((0.0, 0x2000),))
+    d.handle(cc.encode_clear_errors(1), 0.0)
+    assert d.handle(cc.encode_set_axis_state(1, cc.AXIS_STATE_CLOSED_LOOP_CONTROL), 0.0) \
+        == "arm_refused"
+    assert heartbeat_signals(d, 0.0)["Axis_State"] == cc.AXIS_STATE_IDLE
+
+
+def test_status_frames_answer_at_once_and_restart_the_cycle() -> None:
+    drive = make_drive()
+    assert drive.due_frames(0.0) != []
+    frames = drive.status_frames(0.0)
+    assert [cc.decode_frame(f).name for f in frames] == [
+        "Heartbeat", "Get_Encoder_Estimates", "Heartbeat", "Get_Encoder_Estimates"]
+    assert drive.due_frames(0.05) == [] and len(drive.due_frames(0.1)) == 4

@@ -116,6 +116,7 @@ class CanSpec:
     quantum: float = 0.0  # rev/s, velocity quantisation (0: none)
     heartbeat_period: float = 0.1  # s
     log: str = "candump"  # the run's CAN log: candump (.log) or blf
+    arm_timeout: float = 5.0  # s (wall) a robot waits for its axes to report closed loop
 
 
 @dataclass(frozen=True)
@@ -352,7 +353,9 @@ def _read_can(rd: _Reader, value: Any, robots: tuple[RobotSpec, ...]) -> CanSpec
                   rd.number(spec.get("quantum", 0.0), "can.quantum", non_negative=True),
                   rd.number(spec.get("heartbeat_period", default.heartbeat_period),
                             "can.heartbeat_period", positive=True),
-                  log)
+                  log,
+                  rd.number(spec.get("arm_timeout", default.arm_timeout), "can.arm_timeout",
+                            positive=True))
     if enabled:
         for n, robot in enumerate(robots):
             if robot.wheels is None:
@@ -506,6 +509,9 @@ def _read_faults(rd: _Reader, value: Any, n_robots: int) -> FaultPlan:
     for n, fault in enumerate(plan.processes):
         if fault.robot_id is not None and fault.robot_id > n_robots:
             raise rd.fail(f"faults.processes[{n}].target", f"no {fault.target} in this scenario")
+    for n, driver in enumerate(plan.drivers):
+        if driver.robot > n_robots:
+            raise rd.fail(f"faults.drivers[{n}].robot", f"no robot {driver.robot} in this scenario")
     return plan
 
 

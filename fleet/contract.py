@@ -164,6 +164,9 @@ class CanMsg:
     t: float
     frames: tuple[bytes, ...]
     sent: tuple[float, float] | None = None  # tx only: (v, w) as sent, for recording
+    # Drive start-up/shutdown frames, outside the tick clock: the world's drivers take them
+    # at once and answer with their heartbeats (docs/contract.md, "CAN lifecycle").
+    lifecycle: bool = False
 
 
 @dataclass(frozen=True)
@@ -193,6 +196,8 @@ def encode_can(msg: CanMsg) -> bytes:
     body: dict[str, Any] = {"tick": msg.tick, "t": msg.t, "frames": list(msg.frames)}
     if msg.sent is not None:
         body["sent"] = list(msg.sent)
+    if msg.lifecycle:
+        body["lifecycle"] = True
     return _pack(body)
 
 
@@ -209,8 +214,11 @@ def decode_can(topic: str, payload: bytes) -> CanMsg:
         if not isinstance(sent, list) or len(sent) != 2:
             raise MessageError(topic, "sent", f"expected [v, w], got {sent!r}")
         sent = (_finite(topic, sent[0], "sent[0]"), _finite(topic, sent[1], "sent[1]"))
+    lifecycle = body.get("lifecycle", False)
+    if type(lifecycle) is not bool:
+        raise MessageError(topic, "lifecycle", f"expected true or false, got {lifecycle!r}")
     return CanMsg(_int(topic, body.get("tick"), "tick"), _finite(topic, body.get("t"), "t"),
-                  tuple(frames), sent)
+                  tuple(frames), sent, lifecycle)
 
 
 def encode_control(msg: ControlMsg) -> bytes:

@@ -35,6 +35,8 @@ from typing import Any
 
 import numpy as np
 
+from fleet.driver_faults import DriverFault
+
 Window = tuple[float, float]
 Reading = tuple[float, float, float]
 
@@ -605,8 +607,9 @@ class FaultPlan:
     links: list[tuple[str, LinkFaultSpec]] = field(default_factory=list)
     sensors: list[tuple[int | str, SensorFaultSpec]] = field(default_factory=list)
     processes: list[ProcessFault] = field(default_factory=list)
+    drivers: list[DriverFault] = field(default_factory=list)  # fleet.driver_faults
 
-    KEYS = ("links", "sensors", "processes")
+    KEYS = ("links", "sensors", "processes", "drivers")
 
     @classmethod
     def from_mapping(cls, mapping: Any, where: str, path: str = "faults") -> FaultPlan:
@@ -646,6 +649,8 @@ class FaultPlan:
                                 f"down from {earlier.kill_at} to {earlier.down_until})",
                                 fault.kill_at)
             plan.processes.append(fault)
+        for entry, epath in _entries(raw, "drivers", where, path):
+            plan.drivers.append(DriverFault.from_mapping(entry, where, epath))
         return plan
 
     def spec_for(self, link_name: str) -> LinkFaultSpec | None:

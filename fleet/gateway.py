@@ -104,6 +104,8 @@ class GatewayWorld(WorldBackend):
         # Without CAN a gateway has no wheels to drive: what it can do is say what it got.
         return dict(commands)
 
+    drivers_answer_at_once = False  # real drives beat on their own cycle
+
     def deliver_frames(self, robot: int, frames: list[can.Message], now: float
                        ) -> list[str | None]:
         if self.bus is None:

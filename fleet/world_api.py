@@ -50,6 +50,18 @@ class WorldBackend(ABC):
         """Frames the robot's drivers send now (heartbeat, encoder estimates)."""
         raise NotImplementedError(f"{type(self).__name__} has no CAN motor drivers")
 
+    #: True if the drivers answer a lifecycle request at once (a simulated driver: its clock
+    #: is the world's); False for hardware behind a gateway, whose frames come on their own
+    #: cycle, so the world forwards them while its clock stands.
+    drivers_answer_at_once: bool = True
+
+    def lifecycle_frames(self, robot: int, frames: list[can.Message], now: float
+                         ) -> list[can.Message]:
+        """A robot's drive start-up or shutdown frames while the world's clock stands:
+        deliver them and return the drivers' answer (their heartbeats)."""
+        self.deliver_frames(robot, frames, now)
+        return self.driver_frames(robot, now)
+
     def wheel_report(self) -> Mapping[int, dict[str, Any]]:
         """Per robot: largest |wheel speed| / V, refusals by reason, watchdog trips."""
         return {}

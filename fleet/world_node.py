@@ -34,6 +34,7 @@ import numpy as np
 import zenoh
 
 from fleet.can_codec import FrameError, pack_frame, unpack_frame
+from fleet.can_log import open_can_log
 from fleet.config import ScenarioConfig
 from fleet.contract import (
     CanMsg,
@@ -69,6 +70,7 @@ log = logging.getLogger("fleet.world")
 
 STATS_TIMEOUT_S = 2.0  # how long the world waits for the robots' counters at the end
 EPS_T = 1e-9  # s: scheduled instants compare on the tick grid, not bit for bit
+DRIVER_POLL_S = 0.05  # s (wall): hardware drivers' frames forwarded while the clock stands
 
 
 class RunStopped(Exception):
@@ -111,6 +113,7 @@ class WorldNode:
         self.active: set[int] = set(self.robot_ids)  # robots in the lockstep barrier
         self.robot_stats: dict[int, dict[str, dict[str, int]]] = {}
         self.robot_errors: dict[int, str] = {}
+        self.refused: dict[int, str] = {}  # robots that gave up before joining (their error)
         self.running = False
         self.lost: list[str] = []  # unscheduled robot deaths
         self.tick = 0
@@ -166,6 +169,10 @@ class WorldNode:
                 return
             self.robot_stats[robot] = links
             self.robot_errors[robot] = last_error
+            if last_error and robot not in self.alive and not self.running:
+                self.refused[robot] = last_error  # e.g. its axes never reached closed loop
+        elif kind == "lifecycle":
+            self._serve_lifecycle(key, payload)
 
     def _handle_command(self, kind: str, key: str, payload: bytes,
                         pending: dict[int, CommandMsg | CanMsg] | None) -> None:
@@ -184,6 +191,10 @@ class WorldNode:
             log.warning("dropped invalid command: %s", exc)
             return
         link = link_of(robot)
+        if isinstance(msg, CanMsg) and msg.lifecycle:
+            # Outside the tick clock: the main thread serves it, even while no tick is open.
+            self.inbox.put("lifecycle", key, payload)
+            return
         self.counters.add(link, "received",
                           len(msg.frames if isinstance(msg, CanMsg) else msg.commands))
         self.stats.last_command_tick[robot] = msg.tick
@@ -243,6 +254,18 @@ class WorldNode:
             self._handle(item)
         return True
 
+    def _wait_serving_drivers(self, until: Callable[[], bool], timeout: float) -> bool:
+        """`_wait`, forwarding hardware drivers' frames while the clock stands (their
+        heartbeats answer the robots' start-up); simulated drivers answer at once."""
+        if not self.can_rx or self.backend.drivers_answer_at_once:
+            return self._wait(until, timeout)
+        deadline = time.monotonic() + timeout
+        while not self._wait(until, min(DRIVER_POLL_S, max(0.0, deadline - time.monotonic()))):
+            if time.monotonic() >= deadline:
+                return False
+            self._publish_driver_frames(self.ticks_done, self.ticks_done * self.config.dt)
+        return True
+
     def _open_tick(self, k: int) -> None:
         with self.lock:
             self.tick = k
@@ -275,7 +298,8 @@ class WorldNode:
             robots[str(robot)] = {
                 "alive": robot in self.alive, "in_barrier": robot in self.active,
                 "last_command_tick": self.stats.last_command_tick.get(robot),
-                "last_error": self.stats.last_error.get(robot, ""), "links": mine}
+                "last_error": self.stats.last_error.get(robot, ""), "links": mine,
+                "robot_error": self.robot_errors.get(robot, "")}
         return {"run_id": self.keys.run_id, "clock": self.config.clock, "tick": self.tick,
                 "t": round(self.tick * self.config.dt, 9), "ticks": self.config.n_ticks,
                 "running": self.running, "robots": robots}
@@ -307,6 +331,9 @@ class WorldNode:
         for fault in plan.processes:
             self.event(fault.kill_at, "process_fault", fault.target,
                        kill_at=fault.kill_at, restart_at=fault.restart_at)
+        for driver in plan.drivers:
+            self.event(driver.at, "driver_fault", f"robot:{driver.robot}", error=driver.error,
+                       axis=driver.axis)
 
     # --- the run -------------------------------------------------------------------------
 
@@ -325,8 +352,9 @@ class WorldNode:
                     self.can_rx[robot] = OutLink(
                         name, enter(session.declare_publisher(self.keys.can_rx(robot))),
                         self.counters, self.config.faults.build_link(name, self.config.seed))
-                self.can_log = enter(_open_can_log(self.out_dir, self.config.can.log,
-                                                   self.resume))
+                self.can_log = enter(open_can_log(
+                    self.out_dir, self.config.can.log, self.resume,
+                    [node for r in self.config.robots for node in r.can_nodes]))
             enter(session.declare_subscriber(self.keys.all_stats(), self.inbox.samples("stats")))
             enter(session.liveliness().declare_subscriber(
                 self.keys.alive_robots(), self.inbox.tokens("joined", "left"), history=True))
@@ -351,13 +379,20 @@ class WorldNode:
             everyone = set(self.robot_ids)
             log.info("waiting for robots %s", sorted(everyone))
             t0 = time.monotonic()
-            if not self._wait(lambda: self.alive >= everyone and self.matched >= everyone,
-                              startup_timeout):
+            if not self._wait_serving_drivers(
+                    lambda: (self.alive >= everyone and self.matched >= everyone)
+                    or bool(self.refused), startup_timeout):
                 raise TimeoutError(
                     f"robots not alive after {startup_timeout:g} s: "
                     f"missing {sorted(everyone - self.alive)}, "
                     f"not subscribed {sorted(everyone - self.matched)}")
             startup = time.monotonic() - t0
+            if self.refused:
+                error = "; ".join(self.refused[r] for r in sorted(self.refused))
+                log.error("not starting: %s", error)
+                summary = self._summary("start_failed", error, startup, 0.0, sensors)
+                recorder.write_summary(summary)
+                return summary
             log.info("all robots alive after %.3f s: starting the %s clock at tick %d", startup,
                      self.config.clock, self.first_tick)
             t_sim = time.monotonic()
@@ -378,6 +413,7 @@ class WorldNode:
                 self.running = False
                 sim_wall = time.monotonic() - t_sim
             reporting = everyone & self.alive  # those alive now answer at once
+            self.robot_stats.clear()  # a robot's mid-run report is not its final one
             control.put(encode_control(ControlMsg("end", self.tick)))
             with contextlib.suppress(RunStopped, RobotLost):
                 self._wait(lambda: set(self.robot_stats) >= reporting, STATS_TIMEOUT_S)
@@ -527,20 +563,41 @@ class WorldNode:
             except FrameError as exc:
                 self.counters.add(link, f"refused_{exc.reason}")
                 continue
-            frame.channel = f"robot{robot}"
             frames.append(frame)
-            self.can_log.on_message_received(frame)
+            self.can_log.robot_frame(robot, frame, t)
         for reason in self.backend.deliver_frames(robot, frames, t):
             if reason is not None and reason != "other_node":
                 self.counters.add(link, f"refused_{reason}")
+
+    def _serve_lifecycle(self, key: str, payload: bytes) -> None:
+        """A robot's drive start-up or shutdown frames, outside the tick clock: its drivers
+        take them now and answer at once (the clock stands, so no cyclic heartbeat would
+        come). Now is the end of the last step: it keeps the CAN log's time monotonic."""
+        robot = self.keys.robot_of(key)
+        t = self.ticks_done * self.config.dt
+        frames = []
+        for raw in decode_can(key, payload).frames:
+            try:
+                frame = unpack_frame(raw)
+            except FrameError as exc:
+                self.counters.add(can_tx_link(robot), f"refused_{exc.reason}")
+                continue
+            self.can_log.robot_frame(robot, frame, t)
+            frames.append(frame)
+        self.counters.add(can_tx_link(robot), "lifecycle", len(frames))
+        answer = self.backend.lifecycle_frames(robot, frames, t)
+        for frame in answer:
+            self.can_log.driver_frame(robot, frame)
+        self.can_log.flush()
+        self.can_rx[robot].send_unfaulted(encode_can(CanMsg(
+            self.ticks_done, t, tuple(pack_frame(f) for f in answer), lifecycle=True)))
 
     def _publish_driver_frames(self, tick: int, t: float) -> None:
         """Heartbeats and encoder estimates due from every robot's drivers."""
         for robot, out in self.can_rx.items():
             frames = self.backend.driver_frames(robot, t)
             for frame in frames:
-                frame.channel = f"robot{robot}"
-                self.can_log.on_message_received(frame)
+                self.can_log.driver_frame(robot, frame)
             out.send_all(tuple(pack_frame(f) for f in frames), t,
                          lambda due: encode_can(CanMsg(tick, t, due)))
         if self.can_rx:
@@ -598,36 +655,6 @@ def main(config: ScenarioConfig, *, run_id: str, out_dir: Path, options: Session
         return {"outcome": "stopped", "error": f"stopped by {exc} before the start"}
     finally:
         backend.close()
-
-
-class _CanLog(contextlib.AbstractContextManager):
-    """Every frame of the run in a standard CAN log (python-can's writers), flushed per
-    tick so that a crash leaves a readable file."""
-
-    def __init__(self, path: Path, append: bool) -> None:
-        import can
-
-        self.path = path
-        self.writer = can.Logger(str(path), append=append)
-
-    def on_message_received(self, frame: Any) -> None:
-        self.writer.on_message_received(frame)
-
-    def flush(self) -> None:
-        file = getattr(self.writer, "file", None)
-        if file is not None and not file.closed:
-            file.flush()
-
-    def __exit__(self, *exc: object) -> None:
-        self.writer.stop()
-
-
-def _open_can_log(out_dir: Path, kind: str, append: bool) -> _CanLog:
-    # BLF cannot be appended to; a resumed world writes a second BLF file.
-    if kind == "blf":
-        name = "can-resumed.blf" if append else "can.blf"
-        return _CanLog(out_dir / name, False)
-    return _CanLog(out_dir / "can.log", append)
 
 
 def _tick_percentiles(ends: list[float]) -> dict[str, float] | None:

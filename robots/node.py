@@ -60,6 +60,7 @@ from robots.trajectory import create_trajectory
 log = logging.getLogger("fleet.robot")
 
 LEAD_GRACE_S = 0.5  # s of wall time to wait for the lead of a leader seen to go
+IDLE_WAIT_S = 1.0  # s of wall time to wait for the axes to report IDLE on the way out
 
 
 class RobotNode:
@@ -103,6 +104,12 @@ class RobotNode:
         self.serving = False  # alive: data is handled as it arrives
         self.last_heard = time.monotonic()
         self.axis_errors: dict[int, int] = {}  # node id -> last axis_error of its heartbeat
+        self.axes = None  # the ODrive lifecycle of this robot's axes (robots.can_axis)
+        self.session: zenoh.Session | None = None
+        if self.use_can:
+            from robots.can_axis import AxisLifecycle
+
+            self.axes = AxisLifecycle(robot_id, self.spec.can_nodes)
 
     # --- computing -----------------------------------------------------------------------
 
@@ -127,6 +134,8 @@ class RobotNode:
 
     def _answer(self, tick: int, t: float) -> None:
         v, w = self.command_at(tick, t)
+        if self.axes is not None and self.axes.must_stop:
+            v, w = 0.0, 0.0  # an axis dropped out of closed loop: stop, tell the follower
         self._publish(tick, t, v, w)
 
     def _publish(self, tick: int, t: float, v: float, w: float) -> None:
@@ -306,6 +315,73 @@ class RobotNode:
                                 "t=%.3f s", self.id, frame.node_id, error,
                                 frame.signals["Axis_State"], msg.t)
                 self.axis_errors[frame.node_id] = error
+                if self.axes is not None:
+                    self._on_axis_heartbeat(frame.node_id, error,
+                                            int(frame.signals["Axis_State"]), msg.t)
+
+    # --- CAN lifecycle (robots.can_axis): arm before joining, watch, disarm on the way out --
+
+    def _on_axis_heartbeat(self, node: int, error: int, state: int, t: float) -> None:
+        from robots.can_axis import FAULTED
+
+        assert self.axes is not None
+        event = self.axes.on_heartbeat(node, error, state, t)
+        if event is None:
+            return
+        if self.axes.phase == FAULTED:
+            log.error("%s", event)
+            self.last_error = event
+            self._report_error()
+        else:
+            log.info("%s", event)
+
+    def _report_error(self) -> None:
+        """Mid-run stats carrying last_error: the world shows it in `fleet status`."""
+        if self.session is not None:
+            self.session.put(self.keys.stats(self.id),
+                             encode_stats(self.id, self.counters.as_dict(), self.last_error))
+
+    def _send_lifecycle(self, frames: list) -> None:
+        from fleet.can_codec import pack_frame
+
+        self.cmd_pub.put(encode_can(CanMsg(max(self.last_tick, 0), self.last_t,
+                                           tuple(pack_frame(f) for f in frames),
+                                           lifecycle=True)))
+        self.counters.add(can_tx_link(self.id), "lifecycle", len(frames))
+
+    def _arm_axes(self) -> None:
+        """Clear_Errors, Set_Controller_Mode, closed loop; wait (bounded) for the heartbeats."""
+        from robots.can_axis import AxesNotReady, await_axes
+
+        axes, timeout = self.axes, self.config.can.arm_timeout
+        assert axes is not None
+        self._send_lifecycle(axes.startup_frames(self.last_t))
+        ok, kept = await_axes(self.inbox.get, self._handle_can_rx, lambda: axes.armed, timeout)
+        for item in kept:
+            self.inbox.queue.put(item)
+        if not ok:
+            self.last_error = (f"robot {self.id}: axes not in CLOSED_LOOP_CONTROL after "
+                               f"{timeout:g} s: {axes.not_ready()}; not joining the fleet")
+            self._report_error()
+            raise AxesNotReady(self.last_error)
+        log.info("robot %d: axes %s in CLOSED_LOOP_CONTROL", self.id,
+                 ", ".join(map(str, axes.nodes)))
+
+    def _disarm_axes(self) -> None:
+        from robots.can_axis import await_axes
+
+        axes = self.axes
+        assert axes is not None
+        with self.lock:
+            self.serving = False  # the heartbeats wait in the inbox again
+        self._send_lifecycle(axes.shutdown_frames(self.last_t))
+        ok, _ = await_axes(self.inbox.get, self._handle_can_rx, lambda: axes.idle,
+                           IDLE_WAIT_S)
+        if ok:
+            log.info("robot %d: axes %s IDLE", self.id, ", ".join(map(str, axes.nodes)))
+        else:
+            log.warning("robot %d: axes not IDLE after %g s: %s", self.id, IDLE_WAIT_S,
+                        axes.not_ready())
 
     def _on_silence(self) -> None:
         """No message for max_reading_age of wall time: command a stop, once, and say so."""
@@ -343,6 +419,7 @@ class RobotNode:
                 enter(session.declare_subscriber(keys.can_rx(self.id), self._on_data("can_rx")))
             cmd_pub = enter(session.declare_publisher(
                 keys.can_tx(self.id) if self.use_can else keys.command(self.id)))
+            self.cmd_pub, self.session = cmd_pub, session
             enter(cmd_pub.declare_matching_listener(inbox.matching("cmd")))
             name = can_tx_link(self.id) if self.use_can else command_link(self.id)
             self.cmd_out = OutLink(name, cmd_pub, self.counters,
@@ -365,6 +442,8 @@ class RobotNode:
                     inbox.tokens("matched", "unmatched", "follower"), history=True))
                 wanted.add("follower")
             self._wait_for_subscribers(wanted, startup_timeout)
+            if self.axes is not None:
+                self._arm_axes()  # a robot whose drives are not armed does not join
             # Alive only once the world and the follower hear us: nothing sent is lost.
             enter(session.liveliness().declare_token(keys.alive_robot(self.id)))
             log.info("robot %d alive", self.id)
@@ -372,6 +451,8 @@ class RobotNode:
                 self.serving = True
                 self.last_heard = time.monotonic()
             self._serve()
+            if self.axes is not None:
+                self._disarm_axes()
             session.put(keys.stats(self.id),
                         encode_stats(self.id, self._counters_with_faults(), self.last_error))
 

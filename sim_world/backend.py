@@ -52,8 +52,12 @@ class SimWorld(WorldBackend):
         return readings
 
     def restore(self, poses: np.ndarray) -> None:
-        """Resume from recorded poses (a restarted world)."""
+        """Resume from recorded poses (a restarted world). The drives are hardware of their
+        own: they stayed armed while the world was down."""
         self.poses = np.array(poses, dtype=float)
+        for drive in self.drives.values():
+            drive.left.clear_errors()
+            drive.right.clear_errors()
 
     def actuate(self, commands: Mapping[int, tuple[float, float]], dt: float
                 ) -> dict[int, tuple[float, float]]:
@@ -77,10 +81,16 @@ class SimWorld(WorldBackend):
     def driver_frames(self, robot: int, now: float) -> list[can.Message]:
         return self.drives[robot].due_frames(now)
 
+    def lifecycle_frames(self, robot: int, frames: list[can.Message], now: float
+                         ) -> list[can.Message]:
+        self.deliver_frames(robot, frames, now)
+        return self.drives[robot].status_frames(now)
+
     def wheel_report(self) -> dict[int, dict[str, Any]]:
         return {r: {"max_wheel_speed_over_V": d.max_wheel_ratio,
                     "saturations": d.saturations, "accepted": d.accepted,
-                    "rejected": dict(d.rejected),
+                    "lifecycle": d.lifecycle, "rejected": dict(d.rejected),
+                    "axes": {str(a.node_id): _axis_status(a) for a in (d.left, d.right)},
                     "watchdog_trips": d.left.watchdog_trips + d.right.watchdog_trips}
                 for r, d in self.drives.items()}
 
@@ -99,9 +109,23 @@ def _drive(robot: RobotSpec, config: ScenarioConfig) -> DifferentialDrive:
     if wheels is None:
         raise ValueError(f"robot {robot.id}: CAN needs its wheels {{V, L, r}}")
     limit = rad_s_to_rev_s(wheels.V / wheels.r)
+    faults: dict[int, list[tuple[float, int]]] = {}
+    for fault in config.faults.drivers:
+        if fault.robot == robot.id:
+            for node, strike in fault.bits_for(robot.can_nodes).items():
+                faults.setdefault(node, []).append(strike)
     axes = [MotorDriver(DriverConfig(node_id=node, vel_limit_rev_s=limit,
                                      watchdog_timeout=config.can.watchdog_timeout,
                                      lag_tau=config.can.lag_tau, quantum_rev_s=config.can.quantum,
-                                     heartbeat_period=config.can.heartbeat_period))
+                                     heartbeat_period=config.can.heartbeat_period,
+                                     faults=tuple(faults.get(node, ()))))
             for node in robot.can_nodes]
     return DifferentialDrive(axes[0], axes[1], wheels.r, wheels.L)
+
+
+def _axis_status(axis: MotorDriver) -> str:
+    """An axis' state and errors by their DBC names, for the summary."""
+    from fleet.dbc import error_names, state_name
+
+    names = error_names(axis.axis_error)
+    return state_name(axis.axis_state) + (f" with {'|'.join(names)}" if names else "")

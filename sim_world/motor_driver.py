@@ -40,9 +40,9 @@ from fleet.can_codec import (
     CMD_SET_INPUT_VEL,
     CMD_SET_LIMITS,
     CONTROL_MODE_VELOCITY,
+    ESTOP_REQUESTED,
     INPUT_MODE_PASSTHROUGH,
     INPUT_MODE_VEL_RAMP,
-    ESTOP_REQUESTED,
     MAX_NODE_ID,
     MAX_STANDARD_ID,
     REASON_UNKNOWN_ID,
@@ -217,7 +217,8 @@ class MotorDriver:
         ``watchdog_latched``, ``axis_idle`` (a set-point to a disarmed axis), ``arm_refused``
         (closed loop requested while an error is active), ``unsupported_state``,
         ``unsupported_mode``, ``bad_limits``, ``not_a_command`` (a decodable frame an axis
-        does not consume, e.g. a Heartbeat). A refused frame leaves the set-point and the watchdog untouched.
+        does not consume, e.g. a Heartbeat). A refused frame leaves the set-point and the
+        watchdog untouched.
         ``msg.timestamp`` is ignored; ``now`` is the time base.
         """
         now = _check_real("now", now)

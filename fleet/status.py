@@ -52,8 +52,11 @@ def format_status(status: dict[str, Any]) -> str:
         links = ", ".join(f"{name} {c.get('received', 0)}/{c.get('sent', 0)}"
                           for name, c in info["links"].items())
         last = info["last_command_tick"]
+        # The world's own complaint about the robot, then what the robot reported itself
+        # (e.g. an axis that dropped out of closed loop, by its DBC error name).
+        errors = [e for e in (info["last_error"], info.get("robot_error", "")) if e]
         lines.append(f"{robot:>5} {'yes' if info['alive'] else 'NO':>5} "
                      f"{'yes' if info['in_barrier'] else 'no':>7} "
                      f"{'-' if last is None else last:>9}  {links or '-'}  "
-                     f"{info['last_error'] or '-'}")
+                     f"{'; '.join(errors) or '-'}")
     return "\n".join(lines)

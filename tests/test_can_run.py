@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
 import can
+import cantools
 import numpy as np
 import pytest
 from fleet_helpers import (
@@ -28,6 +31,9 @@ from fleet_helpers import (
 )
 
 from fleet.can_codec import (
+    AXIS_STATE_CLOSED_LOOP_CONTROL,
+    AXIS_STATE_IDLE,
+    CMD_GET_ENCODER_ESTIMATES,
     CMD_HEARTBEAT,
     CMD_SET_INPUT_VEL,
     body_velocity,
@@ -91,9 +97,13 @@ def test_heartbeats_come_back_every_100_ms(can_run: Path) -> None:
     beats = [f for f in read_can_log(can_run / "can.log")
              if split_id(f.arbitration_id)[1] == CMD_HEARTBEAT
              and split_id(f.arbitration_id)[0] == 2]
+    # The answer to the start-up at t = 0, one every 100 ms, the answer to the IDLE request.
     times = np.array([f.timestamp for f in beats])
-    assert len(beats) == 300 and np.allclose(np.diff(times), 0.1)
+    assert len(beats) == 302 and np.allclose(np.diff(times[:-1]), 0.1) and times[-1] == 30.0
     assert all(decode_frame(f).signals["Axis_Error"] == 0 for f in beats)
+    states = [decode_frame(f).signals["Axis_State"] for f in beats]
+    assert states[:-1] == [AXIS_STATE_CLOSED_LOOP_CONTROL] * 301
+    assert states[-1] == AXIS_STATE_IDLE  # a clean exit leaves the axes disarmed
 
 
 def test_a_killed_robots_wheels_stop_within_the_watchdog_timeout(tmp_path: Path) -> None:
@@ -161,3 +171,65 @@ def test_the_bridge_carries_frames_both_ways(tmp_path: Path) -> None:
         for f in logs.values():
             f.close()
     assert procs[1].returncode == 0
+
+
+def test_every_frame_decodes_with_the_runs_dbc_through_the_cantools_cli(can_run: Path) -> None:
+    log = can_run / "can.log"
+    n_frames = len(log.read_text().splitlines())
+    with open(log) as stdin:
+        result = subprocess.run([sys.executable, "-m", "cantools", "decode",
+                                 str(can_run / "can.dbc")], stdin=stdin, capture_output=True,
+                                text=True, timeout=300, cwd=can_run)
+    assert result.returncode == 0, result.stderr
+    heads = [line for line in result.stdout.splitlines() if " :: " in line or
+             line.endswith(" ::")]
+    assert len(heads) == n_frames > 6 * 3000
+    unknown = [line for line in heads if not line.endswith(" ::")]
+    assert unknown == []  # no "Unknown frame id": every id is in can.dbc, no mask
+    names = set(re.findall(r"^(Axis\d+_\w+)\($", result.stdout, re.MULTILINE))
+    assert {f"Axis{n}_Set_Input_Vel" for n in range(6)} <= names
+    assert {"Axis3_Heartbeat", "Axis3_Clear_Errors", "Axis3_Set_Controller_Mode"} <= names
+    assert "Axis_State: CLOSED_LOOP_CONTROL" in result.stdout  # the value tables came along
+
+
+def test_frames_carry_their_direction_and_time_never_goes_back(can_run: Path) -> None:
+    frames = read_can_log(can_run / "can.log")
+    times = [f.timestamp for f in frames]
+    assert all(b >= a for a, b in zip(times, times[1:]))
+    from_drivers = {CMD_HEARTBEAT, CMD_GET_ENCODER_ESTIMATES}
+    for frame in frames:
+        node, cmd = split_id(frame.arbitration_id)
+        assert frame.is_rx == (cmd in from_drivers), frame  # R: a driver sent it, T: the robot
+        assert frame.channel == f"robot{1 + node // 2}"
+
+
+def test_each_robot_arms_its_axes_before_its_first_set_point(can_run: Path) -> None:
+    frames = read_can_log(can_run / "can.log")
+    for robot, nodes in NODES.items():
+        mine = [decode_frame(f) for f in frames if f.channel == f"robot{robot}"]
+        names = [d.name for d in mine]
+        first = names.index("Set_Input_Vel")
+        assert names[:6] == ["Clear_Errors", "Set_Controller_Mode", "Set_Axis_State"] * 2
+        arm = [d for d in mine[:6] if d.name == "Set_Axis_State"]
+        assert [(d.node_id, d.signals["Axis_Requested_State"]) for d in arm] == [
+            (nodes[0], AXIS_STATE_CLOSED_LOOP_CONTROL), (nodes[1], AXIS_STATE_CLOSED_LOOP_CONTROL)]
+        answers = [d for d in mine[6:first] if d.name == "Heartbeat"]
+        assert {d.node_id for d in answers} == set(nodes)
+        assert all(d.signals["Axis_State"] == AXIS_STATE_CLOSED_LOOP_CONTROL for d in answers)
+        idle = [d for d in mine if d.name == "Set_Axis_State"][-2:]
+        assert [d.signals["Axis_Requested_State"] for d in idle] == [AXIS_STATE_IDLE] * 2
+
+
+def test_a_blf_log_keeps_the_direction_and_decodes_with_the_runs_dbc(tmp_path: Path) -> None:
+    out = tmp_path / "blf"
+    result = run_fleet("run", str(PAPER_CAN), "--out", str(out), "--quiet", "--no-figures",
+                       "--duration", "2", "--set", "can.log=blf")
+    assert result.returncode == 0, result.stderr
+    frames = read_can_log(out / "can.blf")
+    db = cantools.database.load_file(out / "can.dbc")
+    times = [f.timestamp for f in frames]
+    assert len(frames) > 6 * 200 and all(b >= a for a, b in zip(times, times[1:]))
+    for frame in frames:
+        message = db.get_message_by_frame_id(frame.arbitration_id)  # KeyError = not in DBC
+        message.decode(frame.data)
+        assert frame.is_rx == message.name.endswith(("_Heartbeat", "_Get_Encoder_Estimates"))

@@ -153,17 +153,20 @@ def test_the_bridge_carries_frames_both_ways(tmp_path: Path) -> None:
                     cwd=ROOT, stderr=logs[f"r{k}"]))
             got: list[can.Message] = []
             deadline = time.monotonic() + 30
-            while len(got) < 20 and time.monotonic() < deadline:
+            while len(got) < 26 and time.monotonic() < deadline:
                 frame = bus.recv(timeout=0.5)
                 if frame is not None and split_id(frame.arbitration_id)[0] in (0, 1):
                     got.append(frame)
-            assert len(got) >= 20, "no Set_Input_Vel frames of robot 1 on the bus"
-            assert all(decode_frame(f).cmd_id == CMD_SET_INPUT_VEL for f in got)
+            assert len(got) >= 26, "no Set_Input_Vel frames of robot 1 on the bus"
+            names = [decode_frame(f).name for f in got]
+            # What a real ODrive needs first, then the set-points.
+            assert names[:6] == ["Clear_Errors", "Set_Controller_Mode", "Set_Axis_State"] * 2
+            assert set(names[6:]) == {"Set_Input_Vel"}
             # A driver on the bus reports an error: the robot must hear of it.
             bus.send(encode_heartbeat(0, axis_error=0x1, axis_state=1))
             robot_log = tmp_path / "r1.log"
-            wait_until(lambda: b"axis 0 heartbeat: axis_error 0x1" in robot_log.read_bytes(),
-                       20, "robot 1 to log the heartbeat from the bus")
+            wait_until(lambda: b"axis 0 reports IDLE with INITIALIZING" in
+                       robot_log.read_bytes(), 20, "robot 1 to log the heartbeat from the bus")
         for proc in procs[1:]:
             proc.wait(timeout=60)
     finally:

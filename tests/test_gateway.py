@@ -10,7 +10,12 @@ import can
 from fleet_helpers import ROOT, fleet_cmd, read_rows, wait_until
 
 from fleet import world_node
-from fleet.can_codec import CMD_SET_INPUT_VEL, decode_frame, encode_heartbeat
+from fleet.can_codec import (
+    CMD_SET_AXIS_STATE,
+    CMD_SET_INPUT_VEL,
+    decode_frame,
+    encode_heartbeat,
+)
 from fleet.config import load_config
 from fleet.gateway import GatewayWorld, ScriptedReadings
 from fleet.zenoh_conf import SessionOptions, free_loopback_port
@@ -40,9 +45,19 @@ def test_gateway_world_drives_unchanged_robots_and_forwards_their_frames(
                                cwd=ROOT, stderr=logs[k - 1]) for k in (1, 2, 3)]
     try:
         frames = []
+        armed = set()
         while len(frames) < 60:
             frame = test_bus.recv(timeout=30)
             assert frame is not None, "no frame from the robots on the bus"
+            request = decode_frame(frame)
+            if request.cmd_id == CMD_SET_AXIS_STATE:
+                # The test is the ODrives: an axis answers a state request in its heartbeat.
+                state = int(request.signals["Axis_Requested_State"])
+                test_bus.send(encode_heartbeat(request.node_id, axis_error=0, axis_state=state))
+                armed.add(request.node_id)
+            if request.cmd_id != CMD_SET_INPUT_VEL:
+                continue
+            assert request.node_id in armed  # no set-point before its axis is armed
             frames.append(frame)
             if len(frames) == 10:
                 # A driver on the bus reports an error to robot 2 (its left axis is node 2).

@@ -64,7 +64,7 @@ def test_a_driver_error_mid_run_stops_the_robot_within_a_tick_and_is_named(
     summary = json.loads((out / "summary.json").read_text())
     assert "MOTOR_OVER_TEMP" in summary["robot_errors"]["2"]
     assert summary["world"]["wheels"]["2"]["axes"] == {
-        "2": "IDLE with MOTOR_OVER_TEMP", "3": "CLOSED_LOOP_CONTROL"}
+        "2": "IDLE with MOTOR_OVER_TEMP", "3": "IDLE"}  # 3: disarmed on the way out
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     assert {"t": 10.0, "kind": "driver_fault", "target": "robot:2",
             "params": {"error": "MOTOR_OVER_TEMP", "axis": "left"}} in [

@@ -526,7 +526,7 @@ class WorldNode:
         sent: dict[int, tuple[float, float]] = {}
         with self.lock:
             frames_in, self.frames_in = self.frames_in, {}
-        for robot, envelopes in frames_in.items():
+        for robot, envelopes in sorted(frames_in.items()):  # arrival order is not the run's
             for envelope in envelopes:
                 self._deliver_frames(robot, envelope, t)
         for robot, msg in pending.items():

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
@@ -156,7 +157,7 @@ def _check_float32(name: str, value: float) -> float:
 
 
 def encode_message(
-    node_id: int, cmd_id: int, signals: dict[str, float | int], timestamp: float = 0.0
+    node_id: int, cmd_id: int, signals: Mapping[str, float | int], timestamp: float = 0.0
 ) -> can.Message:
     """Any template message for ``node_id``, its signals by DBC name (cantools, strict)."""
     arb = arbitration_id(node_id, cmd_id)
@@ -164,7 +165,7 @@ def encode_message(
     if db_msg is None:
         raise ValueError(f"cmd 0x{cmd_id:02X} is not in the DBC")
     try:
-        data = db_msg.encode(signals, scaling=True, strict=True)
+        data = db_msg.encode(dict(signals), scaling=True, strict=True)
     except (cantools.database.EncodeError, ValueError, KeyError) as exc:
         raise ValueError(f"cannot encode {db_msg.name} {signals!r}: {exc}") from exc
     return can.Message(

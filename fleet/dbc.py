@@ -98,4 +98,6 @@ def error_bit(name: str) -> int:
 
 def load_run_dbc(path: str | PathLike[str]) -> Database:
     """A run's ``can.dbc`` back, strict as any DBC tool would read it."""
-    return cantools.database.load_file(str(path), database_format="dbc")
+    db = cantools.database.load_file(str(path), database_format="dbc")
+    assert isinstance(db, Database)  # a DBC file is a CAN database
+    return db

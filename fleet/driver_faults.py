@@ -34,8 +34,10 @@ class DriverFault:
         if unknown:
             raise ValueError(f"{where}: {path}: unknown key {unknown[0]!r} "
                              f"(known: {', '.join(KEYS)})")
-        robot, at = raw.get("robot"), raw.get("at")
-        error, axis = raw.get("error"), raw.get("axis", "both")
+        robot: Any = raw.get("robot")
+        at: Any = raw.get("at")
+        error: Any = raw.get("error")
+        axis: Any = raw.get("axis", "both")
         if type(robot) is not int or robot < 1:
             raise fail("robot", "must be a robot id >= 1", robot)
         if type(at) not in (int, float) or not math.isfinite(at) or at < 0:

@@ -44,7 +44,7 @@ class DriverFault:
             raise fail("at", "must be a time >= 0 (s)", at)
         if not isinstance(error, str):
             raise fail("error", "must be an ODrive error name such as DRV_FAULT", error)
-        from fleet.dbc import error_bit  # cantools only when a scenario has driver faults
+        from fleet.wire.dbc import error_bit  # cantools only when a scenario has driver faults
 
         try:
             error_bit(error)
@@ -56,7 +56,7 @@ class DriverFault:
 
     def bits_for(self, nodes: tuple[int, int]) -> dict[int, tuple[float, int]]:
         """node id -> (at, error bit) for the axes this fault strikes."""
-        from fleet.dbc import error_bit
+        from fleet.wire.dbc import error_bit
 
         chosen = {"left": nodes[:1], "right": nodes[1:], "both": nodes}[self.axis]
         return {node: (self.at, error_bit(self.error)) for node in chosen}

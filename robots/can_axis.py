@@ -3,8 +3,8 @@
 Why: a real ODrive boots IDLE and takes no set-point until the host has put it in closed loop;
 a host that does not watch the heartbeats drives on blind when an axis drops out. The robot
 process (``robots.node``) feeds this machine every decoded heartbeat and asks it which frames
-to send; all frames are built with the DBC (``fleet.can_codec``, cantools) and every name
-(state, error) comes from the DBC's value tables (``fleet.dbc``).
+to send; all frames are built with the DBC (``fleet.wire.can_codec``, cantools) and every name
+(state, error) comes from the DBC's value tables (``fleet.wire.dbc``).
 
 Phases: ``arming`` (start-up frames sent, waiting for every axis to report
 CLOSED_LOOP_CONTROL without error), ``running`` (commands go to the wheels), ``faulted`` (an
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import can
 
-from fleet.can_codec import (
+from fleet.wire.can_codec import (
     AXIS_STATE_CLOSED_LOOP_CONTROL,
     AXIS_STATE_IDLE,
     CONTROL_MODE_VELOCITY,
@@ -30,7 +30,7 @@ from fleet.can_codec import (
     encode_set_axis_state,
     encode_set_controller_mode,
 )
-from fleet.dbc import error_names, state_name
+from fleet.wire.dbc import error_names, state_name
 
 ARMING, RUNNING, FAULTED, STOPPING = "arming", "running", "faulted", "stopping"
 
@@ -139,7 +139,7 @@ class AxesNotReady(TimeoutError):
 
 def heartbeats_of(payload_frames: tuple[bytes, ...]) -> list[tuple[int, int, int]]:
     """(node, axis_error, axis_state) of every valid Heartbeat among packed driver frames."""
-    from fleet.can_codec import CMD_HEARTBEAT, FrameError, decode_frame, unpack_frame
+    from fleet.wire.can_codec import CMD_HEARTBEAT, FrameError, decode_frame, unpack_frame
 
     out = []
     for raw in payload_frames:

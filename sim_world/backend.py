@@ -8,12 +8,13 @@ from typing import Any
 import can
 import numpy as np
 
-from fleet.can_codec import rad_s_to_rev_s
-from fleet.config import RobotSpec, ScenarioConfig
-from fleet.contract import Reading
 from fleet.faults import rng_for
-from fleet.world_api import WorldBackend
+from fleet.scenario.config import RobotSpec, ScenarioConfig
+from fleet.wire.can_codec import rad_s_to_rev_s
+from fleet.wire.contract import Reading
+from fleet.world.backend import WorldBackend, WorldKind
 from sim_world.kinematics import (
+    formation_errors_truth,
     noisy_measurements,
     relative_measurements,
     saturate_to_ellipse,
@@ -40,6 +41,8 @@ class SimWorld(WorldBackend):
         self.saturation_counts = np.zeros(len(robots), dtype=int)
         self.t = 0.0
         self.drives = {r.id: _drive(r, config) for r in robots} if config.can.enabled else {}
+        self.kind = WorldKind("kinematic", can_wheels=bool(self.drives), ground_truth=True)
+        self._d = np.array([r.d for r in robots[1:]])
 
     def sense(self, tick: int, t: float) -> dict[int, Reading | None]:
         self.t = t
@@ -61,6 +64,7 @@ class SimWorld(WorldBackend):
 
     def actuate(self, commands: Mapping[int, tuple[float, float]], dt: float
                 ) -> dict[int, tuple[float, float]]:
+        self.check_commands(commands)
         if self.drives:
             # The wheels' limit V is the physical one: the drivers saturate, not the ellipse.
             body = [self.drives[r].advance(self.t, dt) for r in self.robot_ids]
@@ -97,6 +101,9 @@ class SimWorld(WorldBackend):
     def truth(self) -> np.ndarray:
         return self.poses.copy()
 
+    def formation_errors(self) -> tuple[np.ndarray, np.ndarray]:
+        return formation_errors_truth(self.poses, self.leaders, self.followers, self._d)
+
     def saturations(self) -> dict[int, int]:
         if self.drives:
             return {r: d.saturations for r, d in self.drives.items()}
@@ -125,7 +132,7 @@ def _drive(robot: RobotSpec, config: ScenarioConfig) -> DifferentialDrive:
 
 def _axis_status(axis: MotorDriver) -> str:
     """An axis' state and errors by their DBC names, for the summary."""
-    from fleet.dbc import error_names, state_name
+    from fleet.wire.dbc import error_names, state_name
 
     names = error_names(axis.axis_error)
     return state_name(axis.axis_state) + (f" with {'|'.join(names)}" if names else "")

@@ -18,7 +18,7 @@ that step (rev/s), constant over the step: the step average of the first-order l
 quantised. Position (rev) is integrated with exactly that value, so the encoder agrees with
 whatever motion the caller integrates from the returned speed.
 
-Error bits and axis states are those of :mod:`fleet.can_codec` (ODrive firmware 0.6 values).
+Error bits and axis states are those of :mod:`fleet.wire.can_codec` (ODrive firmware 0.6 values).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from numbers import Real
 
 import can
 
-from fleet.can_codec import (
+from fleet.wire.can_codec import (
     AXIS_STATE_CLOSED_LOOP_CONTROL,
     AXIS_STATE_IDLE,
     CMD_CLEAR_ERRORS,
@@ -212,7 +212,7 @@ class MotorDriver:
     def handle(self, msg: can.Message, now: float) -> str | None:
         """Act on one received frame at time ``now``; None if accepted, else the reason.
 
-        The reason is a FrameError reason from :func:`fleet.can_codec.decode_frame` or one of
+        The reason is a FrameError reason from :func:`fleet.wire.can_codec.decode_frame` or one of
         ``other_node`` (not counted in ``rejected``), ``velocity_out_of_range``, ``estopped``,
         ``watchdog_latched``, ``axis_idle`` (a set-point to a disarmed axis), ``arm_refused``
         (closed loop requested while an error is active), ``unsupported_state``,

@@ -1,4 +1,4 @@
-"""The robot's side of the ODrive lifecycle (robots.can_axis) and the run DBC (fleet.dbc):
+"""The robot's side of the ODrive lifecycle (robots.can_axis) and the run DBC (fleet.wire.dbc):
 pure logic, beside the real runs of tests/test_can_lifecycle.py and tests/test_can_run.py."""
 
 from __future__ import annotations
@@ -7,9 +7,16 @@ from pathlib import Path
 
 import pytest
 
-from fleet import can_codec as cc
-from fleet.config import load_config
-from fleet.dbc import error_bit, error_names, load_run_dbc, run_database, state_name, write_run_dbc
+from fleet.scenario.config import load_config
+from fleet.wire import can_codec as cc
+from fleet.wire.dbc import (
+    error_bit,
+    error_names,
+    load_run_dbc,
+    run_database,
+    state_name,
+    write_run_dbc,
+)
 from robots.can_axis import FAULTED, RUNNING, STOPPING, AxisLifecycle
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -22,8 +22,8 @@ from fleet_helpers import (
     wait_for_ticks,
 )
 
-from fleet.can_codec import CMD_HEARTBEAT, CMD_SET_INPUT_VEL, decode_frame, read_can_log
-from fleet.dbc import error_bit
+from fleet.wire.can_codec import CMD_HEARTBEAT, CMD_SET_INPUT_VEL, decode_frame, read_can_log
+from fleet.wire.dbc import error_bit
 
 PAPER_CAN = ROOT / "configs" / "paper_can.yaml"
 DT = 0.01

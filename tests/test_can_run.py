@@ -30,7 +30,8 @@ from fleet_helpers import (
     wait_until,
 )
 
-from fleet.can_codec import (
+from fleet.node.session import free_loopback_port
+from fleet.wire.can_codec import (
     AXIS_STATE_CLOSED_LOOP_CONTROL,
     AXIS_STATE_IDLE,
     CMD_GET_ENCODER_ESTIMATES,
@@ -43,7 +44,6 @@ from fleet.can_codec import (
     rev_s_to_rad_s,
     split_id,
 )
-from fleet.zenoh_conf import free_loopback_port
 
 PAPER_CAN = ROOT / "configs" / "paper_can.yaml"
 R, L = 0.1, 0.5  # wheel radius and track of configs/paper_can.yaml

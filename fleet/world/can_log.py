@@ -2,7 +2,7 @@
 
 Why: a user opens ``can.log``/``can.blf`` with candump tools, cantools or a vendor viewer;
 each of those needs a DBC that knows every frame id of the run (no mask) and wants to see
-who sent a frame. So the world writes ``can.dbc`` beside the log (``fleet.dbc``: the
+who sent a frame. So the world writes ``can.dbc`` beside the log (``fleet.wire.dbc``: the
 template's messages for every node id the run uses), and every frame carries its direction
 as seen from the robot's CAN interface: ``T`` (python-can ``is_rx=False``) sent by the robot,
 ``R`` (``is_rx=True``) sent by a driver; candump logs end each line in ``T``/``R``, BLF sets
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import can
 
-from fleet.dbc import write_run_dbc
+from fleet.wire.dbc import write_run_dbc
 
 DBC_NAME = "can.dbc"
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import cantools
 from cantools.database.can import Database, Message, Node
 
-from fleet.can_codec import CMD_HEARTBEAT, MAX_NODE_ID, arbitration_id, load_database
+from fleet.wire.can_codec import CMD_HEARTBEAT, MAX_NODE_ID, arbitration_id, load_database
 
 TEMPLATE_NODE = "ODrive_Axis0"
 HOST_NODE = "Master"

@@ -1,0 +1,82 @@
+"""The world's CAN side: robots' frames to the backend's motor drivers, the drivers' frames
+back to the robots over their faulty links, and every frame in the run's CAN log."""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import zenoh
+
+from fleet.node.links import LinkCounters, OutLink
+from fleet.scenario.config import ScenarioConfig
+from fleet.wire.can_codec import FrameError, pack_frame, unpack_frame
+from fleet.wire.contract import CanMsg, Keys, can_rx_link, can_tx_link, encode_can
+from fleet.world.backend import WorldBackend
+from fleet.world.can_log import open_can_log
+
+
+class CanSide:
+    """Declared in the world's session; `deliver` and `publish_driver_frames` run per tick."""
+
+    def __init__(self, config: ScenarioConfig, backend: WorldBackend, keys: Keys,
+                 counters: LinkCounters, out_dir: Path, resume: bool,
+                 stack: contextlib.ExitStack, session: zenoh.Session) -> None:
+        self.backend = backend
+        self.counters = counters
+        self.rx: dict[int, OutLink] = {}
+        for robot in backend.robot_ids:
+            name = can_rx_link(robot)
+            self.rx[robot] = OutLink(
+                name, stack.enter_context(session.declare_publisher(keys.can_rx(robot))),
+                counters, config.faults.build_link(name, config.seed))
+        self.log = stack.enter_context(open_can_log(
+            out_dir, config.can.log, resume, [n for r in config.robots for n in r.can_nodes]))
+
+    def deliver(self, robot: int, msg: CanMsg, t: float) -> None:
+        """Frames a robot sent, as its motor drivers take them; refusals are counted."""
+        link = can_tx_link(robot)
+        frames = []
+        for raw in msg.frames:
+            try:
+                frame = unpack_frame(raw)
+            except FrameError as exc:
+                self.counters.add(link, f"refused_{exc.reason}")
+                continue
+            frames.append(frame)
+            self.log.robot_frame(robot, frame, t)
+        for reason in self.backend.deliver_frames(robot, frames, t):
+            if reason is not None and reason != "other_node":
+                self.counters.add(link, f"refused_{reason}")
+
+    def publish_driver_frames(self, tick: int, t: float) -> None:
+        """Heartbeats and encoder estimates due from every robot's drivers."""
+        for robot, out in self.rx.items():
+            frames = self.backend.driver_frames(robot, t)
+            for frame in frames:
+                self.log.driver_frame(robot, frame)
+            out.send_all(tuple(pack_frame(f) for f in frames), t,
+                         lambda due: encode_can(CanMsg(tick, t, due)))
+        self.log.flush()
+
+    def serve_lifecycle(self, robot: int, msg: CanMsg, tick: int, t: float) -> None:
+        """A robot's drive start-up or shutdown frames, outside the tick clock: its drivers
+        take them at ``t`` (the end of the last step, which keeps the log's time monotonic)
+        and answer at once, as the clock stands and no cyclic heartbeat would come."""
+        link = can_tx_link(robot)
+        frames = []
+        for raw in msg.frames:
+            try:
+                frame = unpack_frame(raw)
+            except FrameError as exc:
+                self.counters.add(link, f"refused_{exc.reason}")
+                continue
+            self.log.robot_frame(robot, frame, t)
+            frames.append(frame)
+        self.counters.add(link, "lifecycle", len(frames))
+        answer = self.backend.lifecycle_frames(robot, frames, t)
+        for frame in answer:
+            self.log.driver_frame(robot, frame)
+        self.log.flush()
+        self.rx[robot].send_unfaulted(encode_can(CanMsg(
+            tick, t, tuple(pack_frame(f) for f in answer), lifecycle=True)))

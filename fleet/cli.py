@@ -12,10 +12,24 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from fleet.node.idclaim import ClaimRefused
 from fleet.node.session import SessionOptions, robot_options, world_options
 from fleet.scenario.config import ConfigError, ScenarioConfig, load_config
+from robots.registry import PluginError
+
+
+def check_plugins(config: ScenarioConfig) -> None:
+    """Every controller, trajectory and world the scenario names resolves and builds (the
+    scenario model does not know the registry); a failure is a ConfigError of the file."""
+    from robots.registry import check_plugins as check
+
+    try:
+        check(config)
+    except PluginError as exc:
+        raise ConfigError(config.source, exc.key, exc.rule) from exc
 
 EXIT_CONFIG = 2
+EXIT_REFUSED = 5  # --id auto: the world has no id left for this robot
 
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
@@ -63,6 +77,7 @@ def _load(args: argparse.Namespace) -> tuple[ScenarioConfig, dict[str, Any]]:
     overrides = _overrides(args)
     config = load_config(args.config, overrides,
                          allow_infeasible=True if args.allow_infeasible else None)
+    check_plugins(config)
     for leader, follower, result in config.feasibility:
         if not result.feasible:
             logging.getLogger("fleet").warning(
@@ -82,6 +97,15 @@ def _session_options(args: argparse.Namespace, config: ScenarioConfig,
         listen=tuple(args.listen) or z.listen,
         config_file=args.zenoh_config or own_config or z.config_file,
     )
+
+
+def _robot_id(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer or auto, got {text!r}") from None
 
 
 def _die_with_parent() -> None:
@@ -133,6 +157,8 @@ def _print_result(out_dir: Path, summary: dict[str, Any] | None, figures: list[P
     saturations = summary.get("world", {}).get("saturations", {})
     if any(saturations.values()):
         print(f"saturated commands (world limit): {saturations}")
+    if any(summary.get("controller_errors", {}).values()):
+        print(f"controller errors (robot commanded a stop): {summary['controller_errors']}")
     print(f"run folder: {out_dir}")
     if figures:
         print(f"figures:    {figures[0].parent}/ ({', '.join(f.name for f in figures)})")
@@ -186,6 +212,12 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
     _die_with_parent()
     config, _ = _load(args)
+    if args.id == "auto":  # fleet.node.idclaim: the world hands out the id
+        from fleet.node.idclaim import claim_over, default_claim_key
+        key = args.claim_key or default_claim_key()
+        args.id = claim_over(robot_options(config.zenoh.world_endpoint, _session_options(
+            args, config)), args.run_id, key, args.startup_timeout)
+        logging.getLogger("fleet.robot").info("claim key %r: robot id %d", key, args.id)
     if not 1 <= args.id <= len(config.robots):
         raise ConfigError(args.config, "--id", f"the scenario has robots 1..{len(config.robots)}"
                                                 f", got {args.id}")
@@ -268,7 +300,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / f"compare-{Path(args.config).stem}"
     try:
         rows, paths = run_compare(args.config, args.controllers.split(","), Path(out),
-                                  overrides=_parse_set(args.set))
+                                  overrides=_parse_set(args.set),
+                                  worlds=args.worlds.split(",") if args.worlds else None)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -297,6 +330,18 @@ def cmd_check(args: argparse.Namespace) -> int:
     code, text = run_check(args.config, _overrides(args))
     print(text)
     return code
+
+
+def cmd_new_controller(args: argparse.Namespace) -> int:
+    from fleet.new_controller import write_skeleton
+
+    try:
+        folder = write_skeleton(args.name, Path(args.out) if args.out else None)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    print(f"wrote {folder}/ (pip install -e {folder}; then controller: {args.name})")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -349,7 +394,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("robot", help="run one robot process by hand")
     _scenario_args(p)
     _zenoh_args(p)
-    p.add_argument("--id", type=int, required=True, help="robot id, 1 = the head")
+    p.add_argument("--id", type=_robot_id, required=True,
+                   help="robot id, 1 = the head; auto: claim the next free one from the world")
+    p.add_argument("--claim-key", help="with --id auto: who claims (default: the host name, "
+                                       "a container's id); the same key gets the same id")
     p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
     p.add_argument("--startup-timeout", type=float, default=60.0,
                    help="s to wait for the world (and the follower) to subscribe")
@@ -377,6 +425,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-config", metavar="FILE",
                    help="a Zenoh JSON5 config (authentication, access control, TLS)")
     p.add_argument("--ready", action="store_true", help="print a JSON line once listening")
+    p.add_argument("--no-multicast-scouting", action="store_true",
+                   help="zenohd's flag, taken so that one command runs either router: "
+                        "multicast scouting is always off here")
     p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("status", help="the live processes of a run and the world's view")
@@ -400,11 +451,20 @@ def build_parser() -> argparse.ArgumentParser:
                                        "and a figure side by side")
     p.add_argument("config", help="scenario YAML")
     p.add_argument("--controllers", default="paper,linear,l-psi",
-                   help="comma-separated: paper, sign, linear, l-psi")
+                   help="comma-separated controller names: paper, sign, linear, l-psi, "
+                        "paper-predictive, an installed plugin, or module:function")
+    p.add_argument("--worlds", help="comma-separated world kinds (kinematic, mujoco): one run "
+                                    "per world with the scenario's controller, instead")
     p.add_argument("--out", type=Path, help="folder (default runs/compare-<name>)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config key, for every run")
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("new-controller", help="write an installable controller package "
+                                              "skeleton (pyproject, factory, test)")
+    p.add_argument("name", help="the controller's name, e.g. my-controller")
+    p.add_argument("--out", help="folder to create (default ./<name>)")
+    p.set_defaults(func=cmd_new_controller)
 
     p = sub.add_parser("check", help="pre-flight check: Theorem 1 per pair, the head's "
                                      "trajectory, a predicted run; non-zero on a violation")
@@ -443,6 +503,9 @@ def main(argv: list[str] | None = None) -> int:
     except TimeoutError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 4
+    except ClaimRefused as exc:
+        print(f"error: id claim refused: {exc}", file=sys.stderr)
+        return EXIT_REFUSED
     except KeyboardInterrupt:
         return 130
 

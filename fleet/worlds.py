@@ -8,6 +8,7 @@ a backend factory. Another world registers here (or, for an installed package, t
 from __future__ import annotations
 
 from collections.abc import Callable
+from importlib.metadata import entry_points
 
 from fleet.scenario.config import ScenarioConfig
 from fleet.world.backend import WorldBackend
@@ -21,7 +22,14 @@ def _kinematic(config: ScenarioConfig) -> WorldBackend:
     return SimWorld(config)
 
 
-WORLDS: dict[str, WorldFactory] = {"kinematic": _kinematic}
+def _mujoco(config: ScenarioConfig) -> WorldBackend:
+    # Imported only here: the kinematic world runs without MuJoCo installed.
+    from sim_world.mujoco_world import MujocoWorld
+
+    return MujocoWorld(config)
+
+
+WORLDS: dict[str, WorldFactory] = {"kinematic": _kinematic, "mujoco": _mujoco}
 
 
 def world_kind(config: ScenarioConfig) -> str:
@@ -32,9 +40,18 @@ def world_kind(config: ScenarioConfig) -> str:
 def create_backend(config: ScenarioConfig) -> WorldBackend:
     """The backend of the scenario's world kind (the simulator unless it names another)."""
     kind = world_kind(config)
-    try:
-        factory = WORLDS[kind]
-    except KeyError:
+    factory = WORLDS.get(kind) or _installed(kind)
+    if factory is None:
         raise ValueError(f"world.kind: unknown world {kind!r}; known: "
-                         f"{', '.join(sorted(WORLDS))}") from None
+                         f"{', '.join(sorted(WORLDS))} and the entry points in "
+                         "column_fleet.worlds")
     return factory(config)
+
+
+def _installed(kind: str) -> WorldFactory | None:
+    """An installed package's world (entry-point group column_fleet.worlds)."""
+    for ep in entry_points(group="column_fleet.worlds"):
+        if ep.name == kind:
+            factory: WorldFactory = ep.load()
+            return factory
+    return None

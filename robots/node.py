@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
 import os
 import queue
 import signal
@@ -55,13 +54,13 @@ from fleet.wire.contract import (
     newest,
     sensor_link,
 )
-from robots.control import create_controller, formation_errors
-from robots.trajectory import create_trajectory
+from robots.registry import follower_spec, make_law, make_trajectory
 
 log = logging.getLogger("fleet.robot")
 
 LEAD_GRACE_S = 0.5  # s of wall time to wait for the lead of a leader seen to go
 IDLE_WAIT_S = 1.0  # s of wall time to wait for the axes to report IDLE on the way out
+WORLD_EXIT_GRACE_S = 10.0  # s of wall time a robot ended by the world waits for it to go
 
 
 class RobotNode:
@@ -79,11 +78,11 @@ class RobotNode:
         self.has_follower = robot_id < len(config.robots)
         self.leader = robot_id - 1
         if self.is_head:
-            self.trajectory = create_trajectory(self.spec.trajectory or {"kind": "paper"})
+            self.trajectory = make_trajectory(self.spec.trajectory)
         else:
-            c = self.spec.controller
-            self.controller = create_controller(c.kind, self.spec.a, self.spec.b,
-                                                self.spec.d, c.k1, c.k2)  # type: ignore[arg-type]
+            # Built-in or plugin, behind the guard of robots.api: a failing law stops the robot.
+            self.controller = make_law(self.spec.controller, follower_spec(self.spec))
+        self.halted = True  # no command computed yet, or stopped since: reset the law first
         self.schedule = ProcessSchedule(config.faults.processes, config.dt)
         self.inbox = Inbox()
         self.counters = LinkCounters()
@@ -97,6 +96,7 @@ class RobotNode:
         self.last_error = ""
         self.stopped_for_silence = False
         self.done = False
+        self.ended_by_world = False
         self.use_can = config.can.enabled
         self.lock = threading.Lock()  # the state, shared by Zenoh's callback threads
         self.leader_gone = False
@@ -119,17 +119,21 @@ class RobotNode:
             return self.trajectory(t)
         reading = self.reading
         if reading is None or t - reading.t > self.safety.max_reading_age + 1e-9:
+            self.halted = True
             return 0.0, 0.0  # no fresh sight of the leader: stop rather than guess
         leader = self.leader_cmd
         if leader is None or t - leader.t > self.safety.max_leader_age + 1e-9:
-            leader_v = 0.0  # stale: assume the leader stopped
+            leader_v, leader_w, leader_t = 0.0, 0.0, None  # stale: assume the leader stopped
         else:
-            leader_v = leader.v
-        x_ij, y_ij = formation_errors(reading.l, reading.psi, self.spec.d)  # type: ignore[arg-type]
-        v, w = self.controller(x_ij, y_ij, leader_v, reading.beta)
-        if not (math.isfinite(v) and math.isfinite(w)):
-            self.last_error = f"tick {tick}: non-finite command ({v}, {w}); stopping"
-            return 0.0, 0.0
+            leader_v, leader_w, leader_t = leader.v, leader.w, leader.t
+        if self.halted:
+            self.controller.reset()
+            self.halted = False
+        errors = self.controller.errors
+        v, w = self.controller(reading.l, reading.psi, reading.beta, leader_v, leader_w, t,
+                               reading.t, leader_t)
+        if self.controller.errors != errors:
+            self.last_error = f"tick {tick}: {self.controller.last_error}"
         return v, w
 
     def _answer(self, tick: int, t: float) -> None:
@@ -242,7 +246,7 @@ class RobotNode:
                 log.warning("dropped invalid control: %s", exc)
                 return
             log.info("robot %d: the world ended the run", self.id)
-            self.done = True
+            self.done = self.ended_by_world = True
 
     def _on_leader_token(self, sample: zenoh.Sample) -> None:
         kind = "leader_joined" if sample.kind == zenoh.SampleKind.PUT else "leader_left"
@@ -379,8 +383,10 @@ class RobotNode:
         with self.lock:
             self.serving = False  # the heartbeats wait in the inbox again
         self._send_lifecycle(axes.shutdown_frames(self.last_t))
-        ok, _ = await_axes(self.inbox.get, self._handle_can_rx, lambda: axes.idle,
-                           IDLE_WAIT_S)
+        ok, kept = await_axes(self.inbox.get, self._handle_can_rx, lambda: axes.idle,
+                              IDLE_WAIT_S)
+        for item in kept:  # e.g. the world going: _wait_for_world_to_go wants it
+            self.inbox.queue.put(item)
         if ok:
             log.info("robot %d: axes %s IDLE", self.id, ", ".join(map(str, axes.nodes)))
         else:
@@ -403,6 +409,7 @@ class RobotNode:
                                                     (0.0, 0.0)))
             self.cmd_out.send_unfaulted(payload)
             self.stopped_for_silence = True
+            self.halted = True
 
     # --- the run -------------------------------------------------------------------------
 
@@ -457,8 +464,25 @@ class RobotNode:
             self._serve()
             if self.axes is not None:
                 self._disarm_axes()
-            session.put(keys.stats(self.id),
-                        encode_stats(self.id, self._counters_with_faults(), self.last_error))
+            session.put(keys.stats(self.id), encode_stats(
+                self.id, self._counters_with_faults(), self.last_error,
+                controller_errors=0 if self.is_head else self.controller.errors))
+            if self.ended_by_world:
+                self._wait_for_world_to_go()
+
+    def _wait_for_world_to_go(self) -> None:
+        """The world exits last: compose's `up --exit-code-from world` stops every container
+        when the first one exits, so the world's status is the run's only if it goes first."""
+        deadline = time.monotonic() + WORLD_EXIT_GRACE_S
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                kind, name, _ = self.inbox.get(timeout=remaining)
+            except queue.Empty:
+                break
+            if (kind, name) == ("unmatched", "world") or kind == "stop":
+                return
+        log.warning("robot %d: the world still there %g s after the end", self.id,
+                    WORLD_EXIT_GRACE_S)
 
     def _serve(self) -> None:
         """The main thread keeps the control plane: signals, the end, and the silence

@@ -80,7 +80,7 @@ class Answers:
     def take_frames(self) -> dict[int, list[CanMsg]]:
         with self.lock:
             frames, self.frames_in = self.frames_in, {}
-            return frames
+            return dict(sorted(frames.items()))  # robot order: arrival order is not the run's
 
     def handle(self, kind: str, key: str, payload: bytes) -> None:
         """A robot's answer to a tick: (v, w) commands, or CAN frames for its drivers."""
@@ -104,6 +104,10 @@ class Answers:
                 self.guard.refused(f"invalid command {link_of(robot)}", exc)
             return
         link = link_of(robot)
+        if isinstance(msg, CanMsg) and msg.lifecycle:
+            # Outside the tick clock: the main thread serves it, even while no tick is open.
+            self.inbox.put("lifecycle", key, payload)
+            return
         self.counters.add(link, "received",
                           len(msg.frames if isinstance(msg, CanMsg) else msg.commands))
         self.stats.last_command_tick[robot] = msg.tick

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 from pathlib import Path
-from typing import Any
 
 import zenoh
 
@@ -14,36 +13,7 @@ from fleet.scenario.config import ScenarioConfig
 from fleet.wire.can_codec import FrameError, pack_frame, unpack_frame
 from fleet.wire.contract import CanMsg, Keys, can_rx_link, can_tx_link, encode_can
 from fleet.world.backend import WorldBackend
-
-
-class CanLog(contextlib.AbstractContextManager["CanLog"]):
-    """Every frame of the run in a standard CAN log (python-can's writers), flushed per
-    tick so that a crash leaves a readable file."""
-
-    def __init__(self, path: Path, append: bool) -> None:
-        import can
-
-        self.path = path
-        self.writer = can.Logger(str(path), append=append)
-
-    def on_message_received(self, frame: Any) -> None:
-        self.writer.on_message_received(frame)
-
-    def flush(self) -> None:
-        file = getattr(self.writer, "file", None)
-        if file is not None and not file.closed:
-            file.flush()
-
-    def __exit__(self, *exc: object) -> None:
-        self.writer.stop()
-
-
-def open_can_log(out_dir: Path, kind: str, append: bool) -> CanLog:
-    # BLF cannot be appended to; a resumed world writes a second BLF file.
-    if kind == "blf":
-        name = "can-resumed.blf" if append else "can.blf"
-        return CanLog(out_dir / name, False)
-    return CanLog(out_dir / "can.log", append)
+from fleet.world.can_log import open_can_log
 
 
 class CanSide:
@@ -60,7 +30,8 @@ class CanSide:
             self.rx[robot] = OutLink(
                 name, stack.enter_context(session.declare_publisher(keys.can_rx(robot))),
                 counters, config.faults.build_link(name, config.seed))
-        self.log = stack.enter_context(open_can_log(out_dir, config.can.log, resume))
+        self.log = stack.enter_context(open_can_log(
+            out_dir, config.can.log, resume, [n for r in config.robots for n in r.can_nodes]))
 
     def deliver(self, robot: int, msg: CanMsg, t: float) -> None:
         """Frames a robot sent, as its motor drivers take them; refusals are counted."""
@@ -72,9 +43,8 @@ class CanSide:
             except FrameError as exc:
                 self.counters.add(link, f"refused_{exc.reason}")
                 continue
-            frame.channel = f"robot{robot}"
             frames.append(frame)
-            self.log.on_message_received(frame)
+            self.log.robot_frame(robot, frame, t)
         for reason in self.backend.deliver_frames(robot, frames, t):
             if reason is not None and reason != "other_node":
                 self.counters.add(link, f"refused_{reason}")
@@ -84,8 +54,29 @@ class CanSide:
         for robot, out in self.rx.items():
             frames = self.backend.driver_frames(robot, t)
             for frame in frames:
-                frame.channel = f"robot{robot}"
-                self.log.on_message_received(frame)
+                self.log.driver_frame(robot, frame)
             out.send_all(tuple(pack_frame(f) for f in frames), t,
                          lambda due: encode_can(CanMsg(tick, t, due)))
         self.log.flush()
+
+    def serve_lifecycle(self, robot: int, msg: CanMsg, tick: int, t: float) -> None:
+        """A robot's drive start-up or shutdown frames, outside the tick clock: its drivers
+        take them at ``t`` (the end of the last step, which keeps the log's time monotonic)
+        and answer at once, as the clock stands and no cyclic heartbeat would come."""
+        link = can_tx_link(robot)
+        frames = []
+        for raw in msg.frames:
+            try:
+                frame = unpack_frame(raw)
+            except FrameError as exc:
+                self.counters.add(link, f"refused_{exc.reason}")
+                continue
+            self.log.robot_frame(robot, frame, t)
+            frames.append(frame)
+        self.counters.add(link, "lifecycle", len(frames))
+        answer = self.backend.lifecycle_frames(robot, frames, t)
+        for frame in answer:
+            self.log.driver_frame(robot, frame)
+        self.log.flush()
+        self.rx[robot].send_unfaulted(encode_can(CanMsg(
+            tick, t, tuple(pack_frame(f) for f in answer), lifecycle=True)))

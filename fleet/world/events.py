@@ -52,3 +52,6 @@ class EventLog(contextlib.AbstractContextManager["EventLog"]):
         for fault in plan.processes:
             self.event(fault.kill_at, "process_fault", fault.target,
                        kill_at=fault.kill_at, restart_at=fault.restart_at)
+        for driver in plan.drivers:
+            self.event(driver.at, "driver_fault", f"robot:{driver.robot}", error=driver.error,
+                       axis=driver.axis)

@@ -106,6 +106,8 @@ class GatewayWorld(WorldBackend):
         self.check_commands(commands)
         return dict(commands)
 
+    drivers_answer_at_once = False  # real drives beat on their own cycle
+
     def deliver_frames(self, robot: int, frames: list[can.Message], now: float
                        ) -> list[str | None]:
         if self.bus is None:

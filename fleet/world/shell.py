@@ -44,6 +44,7 @@ from fleet.wire.contract import (
     ControlMsg,
     Keys,
     MessageError,
+    decode_can,
     decode_controller_errors,
     encode_control,
     newest,
@@ -59,6 +60,7 @@ from fleet.world.summary import WorldStats, build_summary, status_snapshot
 log = logging.getLogger("fleet.world")
 
 STATS_TIMEOUT_S = 2.0  # how long the world waits for the robots' counters at the end
+DRIVER_POLL_S = 0.05  # s (wall): hardware drivers' frames forwarded while the clock stands
 
 
 class RunStopped(Exception):
@@ -87,6 +89,7 @@ class WorldNode:
         self.active: set[int] = set(self.robot_ids)  # robots in the lockstep barrier
         self.robot_stats: dict[int, dict[str, dict[str, int]]] = {}
         self.robot_errors: dict[int, str] = {}
+        self.refused: dict[int, str] = {}  # robots that gave up before joining (their error)
         self.controller_errors: dict[int, int] = {}  # ticks each robot's controller failed
         self.lost: dict[int, str] = {}  # unscheduled robot deaths, until they rejoin
         self.rejoined: list[dict[str, Any]] = []  # lost robots that came back
@@ -122,9 +125,23 @@ class WorldNode:
         elif kind == "stats":
             got = self.guard.stats(key, payload)  # identity from the key, else refused
             if got is not None:
-                robot, self.robot_stats[robot], self.robot_errors[robot] = got
+                robot, links, last_error = got
+                self.robot_stats[robot], self.robot_errors[robot] = links, last_error
                 with contextlib.suppress(MessageError):
                     self.controller_errors[robot] = decode_controller_errors(key, payload)
+                if last_error and robot not in self.alive and not self.answers.running:
+                    self.refused[robot] = last_error  # e.g. its axes never reached closed loop
+        elif kind == "lifecycle" and self.can is not None:
+            try:
+                robot = self.keys.robot_of(key)
+                if robot not in self.robot_ids:
+                    raise MessageError(key, "key", f"robot {robot} is not in this run")
+                msg = decode_can(key, payload)
+            except MessageError as exc:
+                self.guard.refused("invalid lifecycle frames", exc)
+                return
+            self.can.serve_lifecycle(robot, msg, self.ticks_done,
+                                     self.ticks_done * self.config.dt)
 
     def _handle_liveliness(self, kind: str, key: str) -> None:
         try:
@@ -153,6 +170,18 @@ class WorldNode:
             self.lost[robot] = f"robot {robot} left at t={t:.3f} s (tick {self.answers.tick})"
             log.error("robot %d lost at t=%.3f s: going on without it", robot, t)
 
+    def _wait_serving_drivers(self, until: Callable[[], bool], timeout: float) -> bool:
+        """`_wait`, forwarding hardware drivers' frames while the clock stands (their
+        heartbeats answer the robots' start-up); simulated drivers answer at once."""
+        if self.can is None or self.backend.drivers_answer_at_once:
+            return self._wait(until, timeout)
+        deadline = time.monotonic() + timeout
+        while not self._wait(until, min(DRIVER_POLL_S, max(0.0, deadline - time.monotonic()))):
+            if time.monotonic() >= deadline:
+                return False
+            self.can.publish_driver_frames(self.ticks_done, self.ticks_done * self.config.dt)
+        return True
+
     def _wait(self, until: Callable[[], bool], timeout: float) -> bool:
         """Handle inbox items until `until()` holds or `timeout` s pass; True if it holds."""
         deadline = time.monotonic() + timeout
@@ -172,7 +201,7 @@ class WorldNode:
         """A snapshot for `fleet status` (read from Zenoh's thread: copies only)."""
         return status_snapshot(self.keys.run_id, self.config, self.answers.tick,
                                self.answers.running, self.backend, self.alive, self.active,
-                               self.stats, self.counters)
+                               self.stats, self.counters, self.robot_errors)
 
     def _on_status_query(self, query: zenoh.Query) -> None:
         try:
@@ -221,20 +250,26 @@ class WorldNode:
             everyone = set(self.robot_ids)
             log.info("waiting for robots %s", sorted(everyone))
             t0 = time.monotonic()
-            if not self._wait(lambda: self.alive >= everyone and self.matched >= everyone,
-                              startup_timeout):
+            if not self._wait_serving_drivers(
+                    lambda: (self.alive >= everyone and self.matched >= everyone)
+                    or bool(self.refused), startup_timeout):
                 raise TimeoutError(
                     f"robots not alive after {startup_timeout:g} s: "
                     f"missing {sorted(everyone - self.alive)}, "
                     f"not subscribed {sorted(everyone - self.matched)}")
             startup = time.monotonic() - t0
+            outcome, error = "completed", None
+            if self.refused:
+                outcome = "start_failed"
+                error = "; ".join(self.refused[r] for r in sorted(self.refused))
+                log.error("not starting: %s", error)
             log.info("all robots alive after %.3f s: starting the %s clock at tick %d", startup,
                      self.config.clock, self.first_tick)
             t_sim = time.monotonic()
-            outcome, error = "completed", None
             try:
-                self.answers.running = True
-                self._run_clock(sensors, startup_timeout)
+                self.answers.running = outcome == "completed"
+                if self.answers.running:
+                    self._run_clock(sensors, startup_timeout)
             except RunStopped as exc:
                 outcome, error = "stopped", f"stopped by {exc}"
             except RouterLost as exc:
@@ -249,6 +284,7 @@ class WorldNode:
                 sim_wall = time.monotonic() - t_sim
             reporting = everyone & self.alive  # those alive now answer at once
             self.guard.sent_end = True  # the control messages heard from now on are ours
+            self.robot_stats.clear()  # a robot's mid-run report is not its final one
             control.put(encode_control(ControlMsg("end", self.answers.tick)))
             with contextlib.suppress(RunStopped, RobotLost):
                 self._wait(lambda: set(self.robot_stats) >= reporting, STATS_TIMEOUT_S)

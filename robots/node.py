@@ -24,6 +24,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import zenoh
 
@@ -41,11 +42,9 @@ from fleet.wire.contract import (
     MessageError,
     Reading,
     SensorMsg,
-    can_rx_link,
     can_tx_link,
     command_link,
     control_link,
-    decode_can,
     decode_command,
     decode_control,
     decode_sensor,
@@ -58,10 +57,12 @@ from fleet.wire.contract import (
 )
 from robots.registry import follower_spec, make_law, make_trajectory
 
+if TYPE_CHECKING:
+    from robots.can_side import RobotCanSide
+
 log = logging.getLogger("fleet.robot")
 
 LEAD_GRACE_S = 0.5  # s of wall time to wait for the lead of a leader seen to go
-IDLE_WAIT_S = 1.0  # s of wall time to wait for the axes to report IDLE on the way out
 WORLD_EXIT_GRACE_S = 10.0  # s of wall time a robot ended by the world waits for it to go
 
 
@@ -105,14 +106,13 @@ class RobotNode:
         self.lead_grace_until: float | None = None
         self.serving = False  # alive: data is handled as it arrives
         self.last_heard = time.monotonic()
-        self.axis_errors: dict[int, int] = {}  # node id -> last axis_error of its heartbeat
         self.guard = ReceiveGuard(config, log)  # issue 15: tick/t against our clock
-        self.axes = None  # the ODrive lifecycle of this robot's axes (robots.can_axis)
         self.session: zenoh.Session | None = None
+        self.can: RobotCanSide | None = None  # the wheels' frames and the axes' lifecycle
         if self.use_can:
-            from robots.can_axis import AxisLifecycle
+            from robots.can_side import RobotCanSide
 
-            self.axes = AxisLifecycle(robot_id, self.spec.can_nodes)
+            self.can = RobotCanSide(self)
 
     # --- computing -----------------------------------------------------------------------
 
@@ -141,7 +141,7 @@ class RobotNode:
 
     def _answer(self, tick: int, t: float) -> None:
         v, w = self.command_at(tick, t)
-        if self.axes is not None and self.axes.must_stop:
+        if self.can is not None and self.can.axes.must_stop:
             v, w = 0.0, 0.0  # an axis dropped out of closed loop: stop, tell the follower
         self._publish(tick, t, v, w)
 
@@ -153,29 +153,12 @@ class RobotNode:
             self.lead_out.send(command, t, lambda due: encode_command(
                 CommandMsg(tick, t, due)))
         if self.use_can:
-            self.cmd_out.send_all(self.wheel_frames(v, w, t), t, lambda due: encode_can(
+            self.cmd_out.send_all(self.can.wheel_frames(v, w, t), t, lambda due: encode_can(
                 CanMsg(tick, t, due, (v, w))))
         else:
             self.cmd_out.send(command, t, lambda due: encode_command(
                 CommandMsg(tick, t, due, (v, w))))
         self.last_tick, self.last_t = tick, t
-
-    def wheel_frames(self, v: float, w: float, t: float) -> tuple[bytes, ...]:
-        """(v, w) as the two Set_Input_Vel frames a differential drive's axes take."""
-        wheels = self.spec.wheels
-        if wheels is None:
-            raise ValueError(f"robot {self.id}: CAN needs its wheels {{V, L, r}}")
-        from fleet.wire.can_codec import (
-            encode_set_input_vel,
-            pack_frame,
-            rad_s_to_rev_s,
-            wheel_speeds,
-        )
-
-        omega_l, omega_r = wheel_speeds(v, w, wheels.r, wheels.L)
-        left, right = self.spec.can_nodes
-        return (pack_frame(encode_set_input_vel(left, rad_s_to_rev_s(omega_l), timestamp=t)),
-                pack_frame(encode_set_input_vel(right, rad_s_to_rev_s(omega_r), timestamp=t)))
 
     def _try_lockstep(self) -> None:
         """Answer the oldest buffered tick once its leader's lead is in (if expected)."""
@@ -235,7 +218,7 @@ class RobotNode:
         elif kind == "lead":
             self._handle_lead(key, payload)
         elif kind == "can_rx":
-            self._handle_can_rx(key, payload)
+            self.can.handle_rx(key, payload)
         elif kind in ("leader_joined", "leader_left"):
             log.info("robot %d: leader %d %s", self.id, self.leader, kind.split("_")[1])
             self.leader_gone = kind == "leader_left"
@@ -306,102 +289,11 @@ class RobotNode:
             self.lead_ticks.add(msg.tick)
             self._try_lockstep()
 
-    def _handle_can_rx(self, key: str, payload: bytes) -> None:
-        """Heartbeats and encoder estimates from the robot's motor drivers."""
-        # Imported here: a robot without CAN never loads python-can and cantools (~12 MB).
-        from fleet.wire.can_codec import CMD_HEARTBEAT, FrameError, decode_frame, unpack_frame
-
-        link = can_rx_link(self.id)
-        try:
-            msg = decode_can(key, payload)
-        except MessageError as exc:
-            self.counters.add(link, "invalid")
-            self.guard.refused("invalid driver frames", exc)
-            return
-        for raw in msg.frames:
-            try:
-                frame = decode_frame(unpack_frame(raw))
-            except FrameError as exc:
-                self.counters.add(link, "invalid")
-                self.last_error = f"{key}: driver frame refused ({exc.reason})"
-                continue
-            self.counters.add(link, "received")
-            if frame.cmd_id == CMD_HEARTBEAT:
-                error = int(frame.signals["Axis_Error"])
-                if self.axis_errors.get(frame.node_id, 0) != error:
-                    log.warning("robot %d: axis %d heartbeat: axis_error 0x%x, state %s at "
-                                "t=%.3f s", self.id, frame.node_id, error,
-                                frame.signals["Axis_State"], msg.t)
-                self.axis_errors[frame.node_id] = error
-                if self.axes is not None:
-                    self._on_axis_heartbeat(frame.node_id, error,
-                                            int(frame.signals["Axis_State"]), msg.t)
-
-    # --- CAN lifecycle (robots.can_axis): arm before joining, watch, disarm on the way out --
-
-    def _on_axis_heartbeat(self, node: int, error: int, state: int, t: float) -> None:
-        from robots.can_axis import FAULTED
-
-        assert self.axes is not None
-        event = self.axes.on_heartbeat(node, error, state, t)
-        if event is None:
-            return
-        if self.axes.phase == FAULTED:
-            log.error("%s", event)
-            self.last_error = event
-            self._report_error()
-        else:
-            log.info("%s", event)
-
     def _report_error(self) -> None:
         """Mid-run stats carrying last_error: the world shows it in `fleet status`."""
         if self.session is not None:
             self.session.put(self.keys.stats(self.id),
                              encode_stats(self.id, self.counters.as_dict(), self.last_error))
-
-    def _send_lifecycle(self, frames: list) -> None:
-        from fleet.wire.can_codec import pack_frame
-
-        self.cmd_pub.put(encode_can(CanMsg(max(self.last_tick, 0), self.last_t,
-                                           tuple(pack_frame(f) for f in frames),
-                                           lifecycle=True)))
-        self.counters.add(can_tx_link(self.id), "lifecycle", len(frames))
-
-    def _arm_axes(self) -> None:
-        """Clear_Errors, Set_Controller_Mode, closed loop; wait (bounded) for the heartbeats."""
-        from robots.can_axis import AxesNotReady, await_axes
-
-        axes, timeout = self.axes, self.config.can.arm_timeout
-        assert axes is not None
-        self._send_lifecycle(axes.startup_frames(self.last_t))
-        ok, kept = await_axes(self.inbox.get, self._handle_can_rx, lambda: axes.armed, timeout)
-        for item in kept:
-            self.inbox.queue.put(item)
-        if not ok:
-            self.last_error = (f"robot {self.id}: axes not in CLOSED_LOOP_CONTROL after "
-                               f"{timeout:g} s: {axes.not_ready()}; not joining the fleet")
-            self._report_error()
-            raise AxesNotReady(self.last_error)
-        log.info("robot %d: axes %s in CLOSED_LOOP_CONTROL", self.id,
-                 ", ".join(map(str, axes.nodes)))
-
-    def _disarm_axes(self) -> None:
-        from robots.can_axis import await_axes
-
-        axes = self.axes
-        assert axes is not None
-        with self.lock:
-            self.serving = False  # the heartbeats wait in the inbox again
-        self._send_lifecycle(axes.shutdown_frames(self.last_t))
-        ok, kept = await_axes(self.inbox.get, self._handle_can_rx, lambda: axes.idle,
-                              IDLE_WAIT_S)
-        for item in kept:  # e.g. the world going: _wait_for_world_to_go wants it
-            self.inbox.queue.put(item)
-        if ok:
-            log.info("robot %d: axes %s IDLE", self.id, ", ".join(map(str, axes.nodes)))
-        else:
-            log.warning("robot %d: axes not IDLE after %g s: %s", self.id, IDLE_WAIT_S,
-                        axes.not_ready())
 
     def _on_silence(self, world_gone: bool = False) -> None:
         """No message for max_reading_age of wall time (realtime), or the world's token
@@ -416,8 +308,8 @@ class RobotNode:
             # robot's own stop must not change what the fault draws or the follower see.
             stop = Command(self.last_tick, self.last_t, 0.0, 0.0)
             if self.use_can:
-                payload = encode_can(CanMsg(self.last_tick, self.last_t,
-                                            self.wheel_frames(0.0, 0.0, self.last_t), (0.0, 0.0)))
+                frames = self.can.wheel_frames(0.0, 0.0, self.last_t)  # type: ignore[union-attr]
+                payload = encode_can(CanMsg(self.last_tick, self.last_t, frames, (0.0, 0.0)))
             else:
                 payload = encode_command(CommandMsg(self.last_tick, self.last_t, (stop,),
                                                     (0.0, 0.0)))
@@ -467,8 +359,8 @@ class RobotNode:
                     inbox.tokens("matched", "unmatched", "follower"), history=True))
                 wanted.add("follower")
             self._wait_for_subscribers(wanted, startup_timeout)
-            if self.axes is not None:
-                self._arm_axes()  # a robot whose drives are not armed does not join
+            if self.can is not None:
+                self.can.arm()  # a robot whose drives are not armed does not join
             # Alive only once the world and the follower hear us: nothing sent is lost.
             enter(session.liveliness().declare_token(keys.alive_robot(self.id)))
             log.info("robot %d alive", self.id)
@@ -478,8 +370,8 @@ class RobotNode:
                 self.serving = True
                 self.last_heard = time.monotonic()
             self._serve()
-            if self.axes is not None:
-                self._disarm_axes()
+            if self.can is not None:
+                self.can.disarm()
             self.guard.log.close()
             session.put(keys.stats(self.id), encode_stats(
                 self.id, self._counters_with_faults(), self.last_error,

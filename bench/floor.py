@@ -11,7 +11,12 @@ callback and the work: the callback that completes a tick does the next step its
 
 ``--queued`` adds the one structural step the fleet's processes take per message: the Zenoh
 callback only puts the payload in a `queue.SimpleQueue` and the main thread does the work
-(as `fleet.world.shell` and `robots.node` do), so its cost can be told apart from the rest.
+(as `fleet.world.shell` and `robots.node` did), so its cost can be told apart from the rest.
+
+``--one-put`` is the pattern of one publication per robot per tick: robot j puts its
+command once, on ``robot/<j>/cmd``, and the world and its follower both subscribe to it (the
+fleet's pattern since issue 14); without it, the older pattern of two puts (``lead`` first,
+then ``cmd``).
 
 ``python -m bench.floor world|robot ...`` are the processes; `run_floor` starts them.
 """
@@ -210,7 +215,8 @@ def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
 
 
 def robot_main(prefix: str, n: int, robot: int, endpoint: str, command_bytes: int,
-               lead_bytes: int, lifetime: float, queued: bool = False) -> None:
+               lead_bytes: int, lifetime: float, queued: bool = False,
+               one_put: bool = False) -> None:
     """One robot: answers every sensor tick (after its leader's lead of the same tick)."""
     import zenoh
 
@@ -224,7 +230,7 @@ def robot_main(prefix: str, n: int, robot: int, endpoint: str, command_bytes: in
 
     def answer(k: int) -> None:  # called with the lock held
         t = k * 0.01
-        if has_follower:
+        if has_follower and not one_put:
             pubs["lead"].put(command_payload(k, t, lead_bytes, sent=False))
         pubs["cmd"].put(command_payload(k, t, command_bytes, sent=True))
 
@@ -258,11 +264,12 @@ def robot_main(prefix: str, n: int, robot: int, endpoint: str, command_bytes: in
             session.declare_subscriber(f"{prefix}/world/control", on_control):
         lead_sub = None
         if not head:
-            lead_sub = session.declare_subscriber(f"{prefix}/robot/{robot - 1}/lead",
+            lead_key = "cmd" if one_put else "lead"
+            lead_sub = session.declare_subscriber(f"{prefix}/robot/{robot - 1}/{lead_key}",
                                                   _callback(on_lead, inbox))
         try:
             pubs["cmd"] = session.declare_publisher(f"{prefix}/robot/{robot}/cmd")
-            if has_follower:
+            if has_follower and not one_put:
                 pubs["lead"] = session.declare_publisher(f"{prefix}/robot/{robot}/lead")
             _wait_for(lambda: all(p.matching_status.matching for p in pubs.values()),
                       STARTUP_TIMEOUT_S, f"robot {robot}: no subscriber")
@@ -292,13 +299,13 @@ def message_sizes() -> dict[str, int]:
 
 
 def run_floor(n: int, ticks: int, warmup: int = 20, timeout: float = 120.0,
-              queued: bool = False) -> dict[str, Any]:
+              queued: bool = False, one_put: bool = False) -> dict[str, Any]:
     """Start the floor's world and N robots as processes, run it, stop them all."""
     prefix = f"bench/floor-{secrets.token_hex(4)}"
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
     sizes = message_sizes()
     common = ["-m", "bench.floor", "--prefix", prefix, "--n", str(n), "--endpoint", endpoint,
-              *(["--queued"] if queued else [])]
+              *(["--queued"] if queued else []), *(["--one-put"] if one_put else [])]
     procs: list[subprocess.Popen] = []
     try:
         world = start([*common, "world", "--ticks", str(ticks), "--warmup", str(warmup),
@@ -317,6 +324,7 @@ def run_floor(n: int, ticks: int, warmup: int = 20, timeout: float = 120.0,
         result = json.loads(out.decode().strip().splitlines()[-1])
         result["message_bytes"] = sizes
         result["queued"] = queued
+        result["one_put"] = one_put
         return result
     finally:
         stop(procs)
@@ -328,7 +336,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n", type=int, required=True)
     p.add_argument("--endpoint", required=True)
     p.add_argument("--queued", action="store_true",
-                   help="callbacks queue to the main thread, as the fleet's processes do")
+                   help="callbacks queue to the main thread, as the fleet's processes did")
+    p.add_argument("--one-put", action="store_true",
+                   help="one publication per robot per tick: the follower hears the cmd")
     sub = p.add_subparsers(dest="role", required=True)
     w = sub.add_parser("world")
     w.add_argument("--ticks", type=int, required=True)
@@ -351,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result))
     else:
         robot_main(args.prefix, args.n, args.id, args.endpoint, args.command_bytes,
-                   args.lead_bytes, args.lifetime, args.queued)
+                   args.lead_bytes, args.lifetime, args.queued, args.one_put)
     return 0
 
 

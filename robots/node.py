@@ -1,8 +1,10 @@
 """One robot's process: reads its sensor, computes its command, publishes it.
 
 The robot depends only on the topic contract (`fleet.wire.contract`): its leader's reading from
-``world/sensor/<id>``, its leader's velocity v_i from ``robot/<i>/lead``; it publishes its
-command on ``robot/<id>/cmd`` (to the world) and ``robot/<id>/lead`` (to its follower).
+``world/sensor/<id>``, its leader's velocity v_i from the leader's ``robot/<i>/cmd``; it
+publishes its command once per tick on ``robot/<id>/cmd``, which the world and its follower
+both hear (issue 14), each through the faults of its own link (`cmd/<id>` at the world,
+`lead/<id>-><id+1>` here at the follower, `fleet.node.links.InLink`).
 
 In lockstep the robot answers tick k with its leader's command of tick k (the tick resolves
 down the column, head first), which keeps the paper's zero-delay assumption. In realtime it
@@ -31,7 +33,7 @@ import zenoh
 from fleet.faults import ProcessSchedule
 from fleet.node.freshness import ReceiveGuard
 from fleet.node.inbox import Inbox
-from fleet.node.links import LinkCounters, OutLink
+from fleet.node.links import InLink, LinkCounters, OutLink
 from fleet.node.session import SessionOptions, make_config
 from fleet.scenario.config import SafetySpec, ScenarioConfig
 from fleet.wire.contract import (
@@ -45,6 +47,7 @@ from fleet.wire.contract import (
     can_tx_link,
     command_link,
     control_link,
+    decode_can,
     decode_command,
     decode_control,
     decode_sensor,
@@ -107,6 +110,10 @@ class RobotNode:
         self.serving = False  # alive: data is handled as it arrives
         self.last_heard = time.monotonic()
         self.guard = ReceiveGuard(config, log)  # issue 15: tick/t against our clock
+        # What this robot hears of its leader goes through the faults of `lead/<i>-><id>`.
+        lead_name = lead_link(self.leader, robot_id)
+        self.lead_in = InLink(lead_name, None if self.is_head else
+                              config.faults.build_link(lead_name, config.seed))
         self.session: zenoh.Session | None = None
         self.can: RobotCanSide | None = None  # the wheels' frames and the axes' lifecycle
         if self.use_can:
@@ -148,15 +155,14 @@ class RobotNode:
     def _publish(self, tick: int, t: float, v: float, w: float) -> None:
         if self.done:  # the stop has begun: the publishers may be undeclared already
             return
-        command = Command(tick, t, v, w)
-        if self.has_follower:  # first down the column: the follower waits on it
-            self.lead_out.send(command, t, lambda due: encode_command(
-                CommandMsg(tick, t, due)))
+        # One put for the world and the follower; each applies its own link's faults.
+        if self.has_follower:
+            self.counters.add(self.lead_name, "sent")
         if self.use_can:
             self.cmd_out.send_all(self.can.wheel_frames(v, w, t), t, lambda due: encode_can(
                 CanMsg(tick, t, due, (v, w))))
         else:
-            self.cmd_out.send(command, t, lambda due: encode_command(
+            self.cmd_out.send(Command(tick, t, v, w), t, lambda due: encode_command(
                 CommandMsg(tick, t, due, (v, w))))
         self.last_tick, self.last_t = tick, t
 
@@ -272,22 +278,39 @@ class RobotNode:
             self._answer(msg.tick, msg.t)
 
     def _handle_lead(self, key: str, payload: bytes) -> None:
-        link = lead_link(self.leader, self.id)
+        link = self.lead_in.name
         try:
-            msg = decode_command(key, payload)
-            self.guard.check(key, msg.tick, msg.t, msg.commands, self.leader_cmd)
+            items, tick, t = self._leader_items(key, payload)
+            if items is None:
+                return  # the leader's own stop, or its drives' lifecycle: not a velocity
+            self.guard.check(key, tick, t, items, self.leader_cmd)
         except MessageError as exc:
             self.counters.add(link, "invalid")
             self.last_error = str(exc)
             self.guard.refused("invalid leader velocity", exc)
             return
-        self.counters.add(link, "received", len(msg.commands))
-        fresh = newest(msg.commands)
+        delivered = self.lead_in.receive(items, t)
+        self.counters.add(link, "received", len(delivered))
+        fresh = newest(delivered)
         if fresh is not None and (self.leader_cmd is None or fresh.t >= self.leader_cmd.t):
             self.leader_cmd = fresh
         if self.config.clock == "lockstep":
-            self.lead_ticks.add(msg.tick)
+            self.lead_ticks.add(tick)
             self._try_lockstep()
+
+    def _leader_items(self, key: str, payload: bytes
+                      ) -> tuple[tuple[Command, ...] | None, int, float]:
+        """The leader's velocity items as it sent them (None: nothing for a follower), with
+        the message's tick and t. With CAN on, the leader's wheel frames carry the (v, w)
+        it applies in `sent`."""
+        if not self.use_can:
+            msg = decode_command(key, payload)
+            return (None if msg.stop else msg.commands), msg.tick, msg.t
+        can = decode_can(key, payload)
+        if can.stop or can.lifecycle:
+            return None, can.tick, can.t
+        items = () if can.sent is None else (Command(can.tick, can.t, *can.sent),)
+        return items, can.tick, can.t
 
     def _report_error(self) -> None:
         """Mid-run stats carrying last_error: the world shows it in `fleet status`."""
@@ -309,10 +332,11 @@ class RobotNode:
             stop = Command(self.last_tick, self.last_t, 0.0, 0.0)
             if self.use_can:
                 frames = self.can.wheel_frames(0.0, 0.0, self.last_t)  # type: ignore[union-attr]
-                payload = encode_can(CanMsg(self.last_tick, self.last_t, frames, (0.0, 0.0)))
+                payload = encode_can(CanMsg(self.last_tick, self.last_t, frames, (0.0, 0.0),
+                                            stop=True))
             else:
                 payload = encode_command(CommandMsg(self.last_tick, self.last_t, (stop,),
-                                                    (0.0, 0.0)))
+                                                    (0.0, 0.0), stop=True))
             self.cmd_out.send_unfaulted(payload)
             self.stopped_for_silence = True
             self.halted = True
@@ -321,14 +345,14 @@ class RobotNode:
 
     def run(self, session: zenoh.Session, startup_timeout: float) -> None:
         keys = self.keys
-        seed = self.config.seed
         inbox = self.inbox
         with contextlib.ExitStack() as stack:
             enter = stack.enter_context
             enter(session.declare_subscriber(keys.sensor(self.id), self._on_data("sensor")))
             enter(session.declare_subscriber(keys.control(), self._on_data("control")))
             if not self.is_head:
-                enter(session.declare_subscriber(keys.lead(self.leader), self._on_data("lead")))
+                enter(session.declare_subscriber(keys.leader_velocity(self.leader, self.use_can),
+                                                 self._on_data("lead")))
                 enter(session.liveliness().declare_subscriber(
                     keys.alive_robot(self.leader), self._on_leader_token))
             wanted = {"cmd"}
@@ -339,15 +363,9 @@ class RobotNode:
             self.cmd_pub, self.session = cmd_pub, session
             enter(cmd_pub.declare_matching_listener(inbox.matching("cmd")))
             name = can_tx_link(self.id) if self.use_can else command_link(self.id)
-            self.cmd_out = OutLink(name, cmd_pub, self.counters,
-                                   self.config.faults.build_link(name, seed))
-            if self.has_follower:
-                wanted.add("lead")
-                lead_pub = enter(session.declare_publisher(keys.lead(self.id)))
-                enter(lead_pub.declare_matching_listener(inbox.matching("lead")))
-                name = lead_link(self.id, self.id + 1)
-                self.lead_out = OutLink(name, lead_pub, self.counters,
-                                        self.config.faults.build_link(name, seed))
+            # The link's faults act at the world (issue 14); this end only counts.
+            self.cmd_out = OutLink(name, cmd_pub, self.counters)
+            self.lead_name = lead_link(self.id, self.id + 1)
             # A match alone proves little (a recorder's `**` matches every key); a process
             # declares its token after its subscriptions, so its token proves them.
             enter(session.liveliness().declare_subscriber(
@@ -430,11 +448,9 @@ class RobotNode:
             self.done = True
 
     def _counters_with_faults(self) -> dict[str, dict[str, int]]:
-        outs = [self.cmd_out] + ([self.lead_out] if self.has_follower else [])
-        for out in outs:
-            for name, n in out.fault_stats().items():
-                if name not in ("offered", "delivered"):
-                    self.counters.add(out.name, f"fault_{name}", n)
+        for name, n in self.lead_in.fault_stats().items():
+            if name not in ("offered", "delivered"):
+                self.counters.add(self.lead_in.name, f"fault_{name}", n)
         return self.counters.as_dict()
 
     def _wait_for_subscribers(self, wanted: set[str], timeout: float) -> None:

@@ -188,7 +188,7 @@ def test_poison_forged_stats_and_a_flood_leave_the_run_as_it_was(
         conf = make_config(SessionOptions("peer", (endpoint,), ()))
         with zenoh.open(conf) as session:
             attacker = Attacker(session, keys, keys.sensor(3), [
-                keys.sensor(2), keys.lead(1), keys.command(2), keys.stats(2), keys.stats(9),
+                keys.sensor(2), keys.command(1), keys.command(2), keys.stats(2), keys.stats(9),
                 keys.control()])
             try:
                 wait_until(lambda: all(p.matching_status.matching
@@ -196,10 +196,11 @@ def test_poison_forged_stats_and_a_flood_leave_the_run_as_it_was(
                                        if k != keys.stats(9)), 30, "the run's subscribers")
                 _attack(attacker, {
                     keys.sensor(2): _sensor,
-                    keys.lead(1): lambda k, i, t: _command(k, i, t, False),
+                    # Robot 1's one publication: the world and robot 2 both hear it.
+                    keys.command(1): lambda k, i, t: _command(k, i, t, False),
                     keys.command(2): lambda k, i, t: _command(k, i, t, True),
                 }, keys.stats(2), FORGED_STATS,
-                    [keys.sensor(2), keys.lead(1), keys.command(2), keys.stats(2),
+                    [keys.sensor(2), keys.command(1), keys.command(2), keys.stats(2),
                      keys.control()])
                 attacker.put(keys.stats(9), _stats(9, {}))  # no robot 9 in this run
                 # A control `end` far off the run's clock: the robots refuse it.
@@ -214,13 +215,15 @@ def test_poison_forged_stats_and_a_flood_leave_the_run_as_it_was(
     per_key = FLOOD // 5
     links, ref_links = summary["links"], json.loads((clean / "summary.json").read_text())["links"]
     assert links["sensor/2"]["invalid"] == poisoned + per_key  # robot 2 counted them
-    assert links["lead/1->2"]["invalid"] == poisoned + per_key
+    assert links["lead/1->2"]["invalid"] == poisoned + per_key  # robot 2 counted them...
+    assert links["cmd/1"]["invalid"] == poisoned + per_key  # ...and the world
     assert links["cmd/2"]["invalid"] == poisoned + per_key  # the world counted them
     for robot in (1, 2, 3):  # each robot refused the junk and the far-off `end`
         assert links[f"control/{robot}"]["invalid"] == per_key + 1
     assert summary["refused"]["cmd/2"] == poisoned + per_key
     # Forged stats changed no counter: robot 1's links are the clean run's.
-    assert links["cmd/1"] == ref_links["cmd/1"]
+    assert {k: n for k, n in links["cmd/1"].items() if k != "invalid"} == {
+        k: n for k, n in ref_links["cmd/1"].items() if k != "invalid"}
     assert links["sensor/2"]["received"] == ref_links["sensor/2"]["received"]
     assert summary["invalid_messages"]["stats"] == len(FORGED_STATS) + per_key + 1
     assert summary["invalid_messages"]["control_forged"] == 1  # counted, though refused
@@ -269,26 +272,25 @@ def test_robot2s_own_credentials_cannot_poison_forge_or_flood(
         with zenoh.open(conf) as session:
             # Robot 2 may hear its own sensor (the clock) and publish its own keys only.
             attacker = Attacker(session, keys, keys.sensor(2), [
-                keys.lead(2), keys.command(2), keys.stats(2)])
+                keys.command(2), keys.stats(2)])
             try:
                 wait_until(lambda: all(p.matching_status.matching
                                        for p in attacker.pubs.values()), 30,
                            "the run's subscribers")
-                _attack(attacker, {
-                    keys.lead(2): lambda k, i, t: _command(k, i, t, False),
+                _attack(attacker, {  # robot 2's one publication: the world and robot 3 hear it
                     keys.command(2): lambda k, i, t: _command(k, i, t, True),
-                }, keys.stats(2), FORGED_STATS, [keys.lead(2), keys.command(2), keys.stats(2)])
+                }, keys.stats(2), FORGED_STATS, [keys.command(2), keys.stats(2)])
             finally:
                 attacker.close()
         _finish(proc)
     _assert_same_errors(clean_secure, out)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["outcome"] == "completed" and summary["data_refused"] is True
-    poisoned, flood = 3 * ROUNDS, [FLOOD // 3 + (1 if n < FLOOD % 3 else 0) for n in range(3)]
+    poisoned, flood = 3 * ROUNDS, [FLOOD // 2 + (1 if n < FLOOD % 2 else 0) for n in range(2)]
     links = summary["links"]
     ref_links = json.loads((clean_secure / "summary.json").read_text())["links"]
     assert links["lead/2->3"]["invalid"] == poisoned + flood[0]  # robot 3 counted them
-    assert links["cmd/2"]["invalid"] == poisoned + flood[1]
+    assert links["cmd/2"]["invalid"] == poisoned + flood[0]  # and the world
     assert links["cmd/1"] == ref_links["cmd/1"]  # robot 1's counters are robot 1's
-    assert summary["invalid_messages"]["stats"] == len(FORGED_STATS) + flood[2]
+    assert summary["invalid_messages"]["stats"] == len(FORGED_STATS) + flood[1]
     _assert_small(out)

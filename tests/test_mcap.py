@@ -91,7 +91,7 @@ def decode(key: str, payload: bytes, keys: Keys) -> object:
         return decode_control(key, payload)
     if rel.endswith("/stats"):
         return decode_stats(key, payload, keys.robot_of(key))
-    assert rel.endswith(("/cmd", "/lead")), key
+    assert rel.endswith("/cmd"), key
     return decode_command(key, payload)
 
 
@@ -125,11 +125,10 @@ def test_recording_holds_every_message_of_the_run(recorded: tuple[Path, Path]) -
         # ...and the data items in them are what the summary says was sent on each link.
         assert items[keys.sensor(k)] == summary["links"][f"sensor/{k}"]["sent"]
         assert items[keys.command(k)] == summary["links"][f"cmd/{k}"]["sent"]
-    for leader in ROBOTS[:-1]:
-        assert counts[keys.lead(leader)] == ticks
-        assert items[keys.lead(leader)] == summary["links"][f"lead/{leader}->{leader + 1}"]["sent"]
+    for leader in ROBOTS[:-1]:  # one publication per tick: the follower hears the cmd
+        assert summary["links"][f"lead/{leader}->{leader + 1}"]["sent"] == ticks
     assert counts[keys.control()] == 1
-    assert len(counts) == 3 * 3 + 2 + 1
+    assert len(counts) == 3 * 3 + 1
     assert by_topic[keys.sensor(1)] == ticks  # the library sees the same channels
     liveliness = [m for m in read_mcap(recording, sources=("liveliness",))]
     assert {m.topic for m in liveliness} >= {keys.alive_world(), keys.alive_robot(1)}

@@ -1,4 +1,4 @@
-"""Link counters and the sending side of a link.
+"""Link counters and the two ends of a link.
 
 Each process counts its own side of every link it uses: the sender counts `sent`, the
 receiver counts `received`, `invalid` (failed validation, dropped) and `late` (arrived after
@@ -88,6 +88,32 @@ class OutLink:
         """Publish a ready envelope past the faults (a robot's own emergency stop)."""
         self._counters.add(self.name, "sent")
         self._publisher.put(payload)
+
+    def fault_stats(self) -> dict[str, int]:
+        return {} if self.fault is None else self.fault.stats()
+
+
+class InLink:
+    """The receiving end of one named link whose faults act where it is received (issue 14:
+    one publication per robot per tick, heard by the world and the follower, each through
+    its own faults, which is also how real loss behaves).
+
+    The receiver offers each item at the message's own time and takes what is due then,
+    which are the calls a sender makes: one seeded stream per (seed, link name) gives the
+    same draws on either side.
+    """
+
+    def __init__(self, name: str, fault: FaultyLink | None = None) -> None:
+        self.name = name
+        self.fault = fault
+
+    def receive(self, items: tuple[Any, ...], now: float) -> tuple[Any, ...]:
+        """The items delivered at `now`, once `items` (sent at `now`) went through."""
+        if self.fault is None:
+            return items
+        for item in items:
+            self.fault.offer(item, now)
+        return tuple(self.fault.due(now))
 
     def fault_stats(self) -> dict[str, int]:
         return {} if self.fault is None else self.fault.stats()

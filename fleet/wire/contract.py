@@ -69,18 +69,21 @@ class Keys:
         return f"{self.prefix}/world/control"
 
     def command(self, robot: int) -> str:
-        """Robot -> world: the (v, w) command the robot sends to its wheels."""
+        """Robot -> world and robot -> its follower (issue 14: one publication per tick):
+        the (v, w) command the robot sends to its wheels, its follower's v_i."""
         return f"{self.prefix}/robot/{robot}/cmd"
 
     def all_commands(self) -> str:
         return f"{self.prefix}/robot/*/cmd"
 
-    def lead(self, robot: int) -> str:
-        """Robot -> its follower: the command the robot applies, its follower's v_i."""
-        return f"{self.prefix}/robot/{robot}/lead"
+    def leader_velocity(self, leader: int, can: bool) -> str:
+        """What a follower of `leader` subscribes to: the leader's one publication per tick
+        (its `cmd`, or its `can/tx` whose `sent` is the (v, w) it applies)."""
+        return self.can_tx(leader) if can else self.command(leader)
 
     def can_tx(self, robot: int) -> str:
-        """Robot -> its motor drivers: CAN frames (Set_Input_Vel per wheel axis)."""
+        """Robot -> its motor drivers (and its follower): CAN frames (Set_Input_Vel per
+        wheel axis)."""
         return f"{self.prefix}/robot/{robot}/can/tx"
 
     def all_can_tx(self) -> str:
@@ -163,12 +166,16 @@ class SensorMsg:
 
 @dataclass(frozen=True)
 class CommandMsg:
-    """Robot -> world (`cmd`) and robot -> follower (`lead`), once per answered tick."""
+    """Robot -> world and its follower (`cmd`), once per answered tick. Link faults act
+    where it is received (issue 14), so on the wire `commands` is what the robot sent."""
 
     tick: int  # the sensor tick this message answers
     t: float
-    commands: tuple[Command, ...]  # delivered this tick
-    sent: tuple[float, float] | None = None  # cmd only: the command as sent, for recording
+    commands: tuple[Command, ...]  # sent this tick (after a receiver's faults: delivered)
+    sent: tuple[float, float] | None = None  # the command as sent, for recording
+    # The robot's own stop (silence): straight to the wheels past the link's faults; a
+    # follower does not take it as its leader's velocity.
+    stop: bool = False
 
 
 @dataclass(frozen=True)
@@ -183,6 +190,7 @@ class CanMsg:
     # Drive start-up/shutdown frames, outside the tick clock: the world's drivers take them
     # at once and answer with their heartbeats (docs/contract.md, "CAN lifecycle").
     lifecycle: bool = False
+    stop: bool = False  # tx only: the robot's own stop, as in `CommandMsg`
 
 
 @dataclass(frozen=True)
@@ -205,6 +213,8 @@ def encode_command(msg: CommandMsg) -> bytes:
                             "commands": [[c.tick, c.t, c.v, c.w] for c in msg.commands]}
     if msg.sent is not None:
         body["sent"] = list(msg.sent)
+    if msg.stop:
+        body["stop"] = True
     return _pack(body)
 
 
@@ -214,6 +224,8 @@ def encode_can(msg: CanMsg) -> bytes:
         body["sent"] = list(msg.sent)
     if msg.lifecycle:
         body["lifecycle"] = True
+    if msg.stop:
+        body["stop"] = True
     return _pack(body)
 
 
@@ -230,11 +242,16 @@ def decode_can(topic: str, payload: bytes) -> CanMsg:
         if not isinstance(sent, list) or len(sent) != 2:
             raise MessageError(topic, "sent", f"expected [v, w], got {quote(sent)}")
         sent = (_finite(topic, sent[0], "sent[0]"), _finite(topic, sent[1], "sent[1]"))
-    lifecycle = body.get("lifecycle", False)
-    if type(lifecycle) is not bool:
-        raise MessageError(topic, "lifecycle", f"expected true or false, got {lifecycle!r}")
+    lifecycle = _flag(topic, body, "lifecycle")
     return CanMsg(_int(topic, body.get("tick"), "tick"), _finite(topic, body.get("t"), "t"),
-                  tuple(frames), sent, lifecycle)
+                  tuple(frames), sent, lifecycle, _flag(topic, body, "stop"))
+
+
+def _flag(topic: str, body: dict[str, Any], field: str) -> bool:
+    value = body.get(field, False)
+    if type(value) is not bool:
+        raise MessageError(topic, field, f"expected true or false, got {quote(value)}")
+    return value
 
 
 def encode_control(msg: ControlMsg) -> bytes:
@@ -321,7 +338,8 @@ def decode_command(topic: str, payload: bytes) -> CommandMsg:
             raise MessageError(topic, "sent", f"expected [v, w], got {quote(sent)}")
         sent = (_finite(topic, sent[0], "sent[0]"), _finite(topic, sent[1], "sent[1]"))
     return CommandMsg(_int(topic, body.get("tick"), "tick"),
-                      _finite(topic, body.get("t"), "t"), tuple(commands), sent)
+                      _finite(topic, body.get("t"), "t"), tuple(commands), sent,
+                      _flag(topic, body, "stop"))
 
 
 def decode_control(topic: str, payload: bytes) -> ControlMsg:

@@ -1,8 +1,11 @@
-"""The robots' answers to the open tick: validated and counted in Zenoh's callback thread,
-so that the world's main thread is woken once per tick, when the barrier is complete."""
+"""The robots' answers to the open tick: validated, put through the faults of their link
+(`cmd/<j>`, `can/<j>`: faults act where a message is received, issue 14) and counted in
+Zenoh's callback thread, so that the world's main thread is woken once per tick, when the
+barrier is complete."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 from collections.abc import Callable, Set
@@ -10,8 +13,9 @@ from typing import TYPE_CHECKING
 
 import zenoh
 
+from fleet.faults import FaultyLink
 from fleet.node.inbox import Inbox
-from fleet.node.links import LinkCounters
+from fleet.node.links import InLink, LinkCounters
 from fleet.wire.contract import (
     CanMsg,
     CommandMsg,
@@ -37,8 +41,10 @@ class Answers:
 
     def __init__(self, keys: Keys, robot_ids: tuple[int, ...], realtime: bool,
                  counters: LinkCounters, stats: WorldStats, inbox: Inbox,
-                 active: Set[int]) -> None:
+                 active: Set[int], faults: Callable[[str], FaultyLink | None]) -> None:
         self.keys, self.robot_ids, self.realtime = keys, robot_ids, realtime
+        self._faults = faults
+        self.in_links: dict[str, InLink] = {}  # by link name, made on a robot's first answer
         self.counters, self.stats, self.inbox, self.active = counters, stats, inbox, active
         self.lock = threading.Lock()
         self.tick = 0
@@ -108,6 +114,7 @@ class Answers:
             # Outside the tick clock: the main thread serves it, even while no tick is open.
             self.inbox.put("lifecycle", key, payload)
             return
+        msg = self._through_link(link, msg)
         self.counters.add(link, "received",
                           len(msg.frames if isinstance(msg, CanMsg) else msg.commands))
         self.stats.last_command_tick[robot] = msg.tick
@@ -122,3 +129,15 @@ class Answers:
         else:
             self.counters.add(link, "invalid")
             self.stats.last_error[robot] = f"{key}: answer to future tick {msg.tick}"
+
+    def _through_link(self, link: str, msg: Answer) -> Answer:
+        """The message with its data as delivered through the link's faults; a robot's own
+        stop passes them, as it would on its own wiring."""
+        if msg.stop:
+            return msg
+        into = self.in_links.get(link)
+        if into is None:
+            into = self.in_links[link] = InLink(link, self._faults(link))
+        if isinstance(msg, CanMsg):
+            return dataclasses.replace(msg, frames=into.receive(msg.frames, msg.t))
+        return dataclasses.replace(msg, commands=into.receive(msg.commands, msg.t))

@@ -10,8 +10,8 @@ robot), the CAN side (`fleet.world.can_side`), the process-fault schedule
 Two clocks: `lockstep` (tick k ends when every live robot's answer to tick k is in, bounded
 by a counted timeout; the same seed gives the same run, number for number) and `realtime`
 (ticks at the wall-clock period dt; commands apply when they arrive, late or missing ones
-are counted). Faults act on the data inside the messages (`fleet.node.links.OutLink`), never
-on the envelope that ends a tick.
+are counted). Faults act on the data inside the messages (`fleet.node.links.OutLink` for the
+readings sent, `InLink` for the commands received), never on the envelope that ends a tick.
 """
 
 from __future__ import annotations
@@ -96,7 +96,8 @@ class WorldNode:
         self.ticks_done = self.first_tick = 0  # ticks_done counts from tick 0
         self.held = {r: Command(-1, -math.inf, 0.0, 0.0) for r in self.robot_ids}
         self.answers = Answers(keys, self.robot_ids, config.clock == "realtime", self.counters,
-                               self.stats, self.inbox, self.active)
+                               self.stats, self.inbox, self.active,
+                               lambda link: config.faults.build_link(link, config.seed))
         self.lock = self.answers.lock
         self.guard = WorldGuard(config, keys, list(self.robot_ids))  # issue 15: what is refused
         self.answers.guard, self.answers.held_tick = self.guard, lambda r: self.held[r].tick
@@ -293,7 +294,8 @@ class WorldNode:
                 ticks_planned=self.config.n_ticks,
                 resumed_at=self.first_tick if self.resume else None, startup=startup,
                 sim_wall=sim_wall, tick_walls=self.tick_walls, counters=self.counters,
-                sensors=sensors.links.values(), robot_stats=self.robot_stats,
+                ends=[*sensors.links.values(), *self.answers.in_links.values()],
+                robot_stats=self.robot_stats,
                 robot_errors=self.robot_errors, stats=self.stats,
                 controller_errors=self.controller_errors,
                 sensor_faults=sensors.faults, backend=self.backend)

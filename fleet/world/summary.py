@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from fleet.faults import SensorFaults
-from fleet.node.links import LinkCounters, OutLink, merge_link_counts
+from fleet.node.links import InLink, LinkCounters, OutLink, merge_link_counts
 from fleet.scenario.config import ScenarioConfig
 from fleet.world.backend import WorldBackend
 
@@ -62,14 +62,14 @@ def _by_robot(table: Mapping[int, Any]) -> dict[str, Any]:
 
 def build_summary(*, outcome: str, error: str | None, ticks_done: int, ticks_planned: int,
                   resumed_at: int | None, startup: float, sim_wall: float,
-                  tick_walls: list[float], counters: LinkCounters, sensors: Iterable[OutLink],
+                  tick_walls: list[float], counters: LinkCounters, ends: Iterable[OutLink | InLink],
                   robot_stats: Mapping[int, dict[str, dict[str, int]]],
                   robot_errors: Mapping[int, str], stats: WorldStats,
                   controller_errors: Mapping[int, int] | None = None,
                   sensor_faults: Mapping[int, SensorFaults | None],
                   backend: WorldBackend) -> dict[str, Any]:
     """summary.json: the outcome, the link counts of both sides, the world's counters."""
-    for out in sensors:
+    for out in ends:  # the world's ends of faulty links: the readings, the commands
         for name, n in out.fault_stats().items():
             if name not in ("offered", "delivered"):
                 counters.add(out.name, f"fault_{name}", n)

@@ -3,21 +3,39 @@
 A world is anything that honours this module (docs/contract.md says it in prose). Every key
 lives under a per-run prefix ``fleet/<run_id>``. Messages are msgpack maps carrying a
 ``schema`` version; every received message is validated here and a bad one raises
-`MessageError`, which the receiver counts and drops.
+`MessageError`, which the receiver counts and drops. The messages are msgspec Structs
+(`fleet.wire.messages`): a good message is decoded and checked in C; a bad one is read again
+here, slowly, to name the field and the rule it breaks.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, NoReturn
 
 import msgpack
 
-SCHEMA_VERSION = 1
+from fleet.wire.messages import (
+    MAX_FRAME_BYTES,
+    MAX_ITEMS,
+    SCHEMA_VERSION,
+    CanMsg,
+    Command,
+    CommandMsg,
+    Reading,
+    SensorMsg,
+    encode,
+    fast_can,
+    fast_command,
+    fast_sensor,
+    refusal,
+)
+
+__all__ = ["MAX_FRAME_BYTES", "MAX_ITEMS", "SCHEMA_VERSION", "CanMsg", "Command", "CommandMsg",
+           "Reading", "SensorMsg"]
+
 ROOT = "fleet"
-MAX_ITEMS = 64  # data items in one message: more is a broken or hostile sender
-MAX_FRAME_BYTES = 80  # a packed CAN FD frame with its envelope fits well within this
 # A message's size on receipt: the largest legal one (MAX_ITEMS readings, or a robot's
 # stats) is a few KiB; more is refused before it is unpacked.
 MAX_PAYLOAD_BYTES = 64 * 1024
@@ -134,63 +152,7 @@ class Keys:
 # receiver uses the newest item it has (largest `t`).
 
 
-class Reading(NamedTuple):  # a tuple: made once per follower per tick, it must be cheap
-    """Range l_ij (m), bearing psi_ij (rad, from the follower's heading) and relative
-    heading beta_ij = theta_i - theta_j (rad) of a follower's leader, measured at t."""
-
-    tick: int
-    t: float
-    l: float
-    psi: float
-    beta: float
-
-
-class Command(NamedTuple):
-    """A (v, w) command computed at tick `tick` (time t): v in m/s, w in rad/s."""
-
-    tick: int
-    t: float
-    v: float
-    w: float
-
-
-@dataclass(frozen=True)
-class SensorMsg:
-    """World -> robot, once per tick."""
-
-    tick: int
-    t: float  # simulated time of the tick, s
-    readings: tuple[Reading, ...]  # delivered this tick (none for the head)
-    lead_expected: bool  # lockstep: the leader takes part in this tick, wait for its lead
-
-
-@dataclass(frozen=True)
-class CommandMsg:
-    """Robot -> world and its follower (`cmd`), once per answered tick. Link faults act
-    where it is received (issue 14), so on the wire `commands` is what the robot sent."""
-
-    tick: int  # the sensor tick this message answers
-    t: float
-    commands: tuple[Command, ...]  # sent this tick (after a receiver's faults: delivered)
-    sent: tuple[float, float] | None = None  # the command as sent, for recording
-    # The robot's own stop (silence): straight to the wheels past the link's faults; a
-    # follower does not take it as its leader's velocity.
-    stop: bool = False
-
-
-@dataclass(frozen=True)
-class CanMsg:
-    """CAN frames on ``robot/<id>/can/tx`` (robot -> drivers) or ``.../can/rx`` (drivers ->
-    robot), each frame in the compact binary form of `fleet.wire.can_codec.pack_frame`."""
-
-    tick: int
-    t: float
-    frames: tuple[bytes, ...]
-    sent: tuple[float, float] | None = None  # tx only: (v, w) as sent, for recording
-    # Drive start-up/shutdown frames, outside the tick clock: the world's drivers take them
-    # at once and answer with their heartbeats (docs/contract.md, "CAN lifecycle").
-    lifecycle: bool = False
-    stop: bool = False  # tx only: the robot's own stop, as in `CommandMsg`
+# Reading, Command, SensorMsg, CommandMsg, CanMsg: `fleet.wire.messages`.
 
 
 @dataclass(frozen=True)
@@ -204,33 +166,39 @@ def _pack(body: dict[str, Any]) -> bytes:
 
 
 def encode_sensor(msg: SensorMsg) -> bytes:
-    return _pack({"tick": msg.tick, "t": msg.t, "lead_expected": msg.lead_expected,
-                  "readings": [[r.tick, r.t, r.l, r.psi, r.beta] for r in msg.readings]})
+    return encode(msg)
 
 
 def encode_command(msg: CommandMsg) -> bytes:
-    body: dict[str, Any] = {"tick": msg.tick, "t": msg.t,
-                            "commands": [[c.tick, c.t, c.v, c.w] for c in msg.commands]}
-    if msg.sent is not None:
-        body["sent"] = list(msg.sent)
-    if msg.stop:
-        body["stop"] = True
-    return _pack(body)
+    return encode(msg)
 
 
 def encode_can(msg: CanMsg) -> bytes:
-    body: dict[str, Any] = {"tick": msg.tick, "t": msg.t, "frames": list(msg.frames)}
-    if msg.sent is not None:
-        body["sent"] = list(msg.sent)
-    if msg.lifecycle:
-        body["lifecycle"] = True
-    if msg.stop:
-        body["stop"] = True
-    return _pack(body)
+    return encode(msg)
+
+
+def _refuse(topic: str, cls: type, payload: bytes) -> NoReturn:
+    """The slow check found nothing that msgspec refused: say it in msgspec's words."""
+    raise MessageError(topic, "<payload>", quote(refusal(cls, payload), 2 * QUOTE_CHARS))
+
+
+def _size(topic: str, payload: bytes) -> None:
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise MessageError(topic, "<payload>", f"{len(payload)} bytes, more than the "
+                                               f"{MAX_PAYLOAD_BYTES} a message may have")
 
 
 def decode_can(topic: str, payload: bytes) -> CanMsg:
     """The envelope only: each frame is checked by the driver that takes it."""
+    _size(topic, payload)
+    msg = fast_can(payload)
+    if msg is not None:
+        return msg
+    _check_can(topic, payload)
+    _refuse(topic, CanMsg, payload)
+
+
+def _check_can(topic: str, payload: bytes) -> None:
     body = _unpack(topic, payload)
     frames = body.get("frames")
     if not isinstance(frames, list) or len(frames) > MAX_ITEMS or not all(
@@ -242,9 +210,10 @@ def decode_can(topic: str, payload: bytes) -> CanMsg:
         if not isinstance(sent, list) or len(sent) != 2:
             raise MessageError(topic, "sent", f"expected [v, w], got {quote(sent)}")
         sent = (_finite(topic, sent[0], "sent[0]"), _finite(topic, sent[1], "sent[1]"))
-    lifecycle = _flag(topic, body, "lifecycle")
-    return CanMsg(_int(topic, body.get("tick"), "tick"), _finite(topic, body.get("t"), "t"),
-                  tuple(frames), sent, lifecycle, _flag(topic, body, "stop"))
+    _flag(topic, body, "lifecycle")
+    _flag(topic, body, "stop")
+    _int(topic, body.get("tick"), "tick")
+    _finite(topic, body.get("t"), "t")
 
 
 def _flag(topic: str, body: dict[str, Any], field: str) -> bool:
@@ -266,9 +235,7 @@ def encode_stats(robot: int, counters: dict[str, dict[str, int]], last_error: st
 
 
 def _unpack(topic: str, payload: bytes) -> dict[str, Any]:
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise MessageError(topic, "<payload>", f"{len(payload)} bytes, more than the "
-                                               f"{MAX_PAYLOAD_BYTES} a message may have")
+    _size(topic, payload)
     try:
         body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
@@ -306,6 +273,16 @@ def _items(topic: str, body: dict[str, Any], field: str, width: int) -> list[lis
 
 
 def decode_sensor(topic: str, payload: bytes) -> SensorMsg:
+    _size(topic, payload)
+    msg = fast_sensor(payload)
+    if msg is not None:
+        return msg
+    _check_sensor(topic, payload)
+    _refuse(topic, SensorMsg, payload)
+
+
+def _check_sensor(topic: str, payload: bytes) -> None:
+    """Raise the `MessageError` that names what is wrong with a refused sensor message."""
     body = _unpack(topic, payload)
     readings = []
     for n, item in enumerate(_items(topic, body, "readings", 5)):
@@ -320,11 +297,20 @@ def decode_sensor(topic: str, payload: bytes) -> SensorMsg:
     if not isinstance(lead_expected, bool):
         raise MessageError(topic, "lead_expected",
                            f"expected true/false, got {quote(lead_expected)}")
-    return SensorMsg(_int(topic, body.get("tick"), "tick"),
-                     _finite(topic, body.get("t"), "t"), tuple(readings), lead_expected)
+    _int(topic, body.get("tick"), "tick")
+    _finite(topic, body.get("t"), "t")
 
 
 def decode_command(topic: str, payload: bytes) -> CommandMsg:
+    _size(topic, payload)
+    msg = fast_command(payload)
+    if msg is not None:
+        return msg
+    _check_command(topic, payload)
+    _refuse(topic, CommandMsg, payload)
+
+
+def _check_command(topic: str, payload: bytes) -> None:
     body = _unpack(topic, payload)
     commands = []
     for n, item in enumerate(_items(topic, body, "commands", 4)):
@@ -337,9 +323,9 @@ def decode_command(topic: str, payload: bytes) -> CommandMsg:
         if not isinstance(sent, list) or len(sent) != 2:
             raise MessageError(topic, "sent", f"expected [v, w], got {quote(sent)}")
         sent = (_finite(topic, sent[0], "sent[0]"), _finite(topic, sent[1], "sent[1]"))
-    return CommandMsg(_int(topic, body.get("tick"), "tick"),
-                      _finite(topic, body.get("t"), "t"), tuple(commands), sent,
-                      _flag(topic, body, "stop"))
+    _flag(topic, body, "stop")
+    _int(topic, body.get("tick"), "tick")
+    _finite(topic, body.get("t"), "t")
 
 
 def decode_control(topic: str, payload: bytes) -> ControlMsg:

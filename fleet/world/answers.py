@@ -5,12 +5,12 @@ barrier is complete."""
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import threading
 from collections.abc import Callable, Set
 from typing import TYPE_CHECKING
 
+import msgspec
 import zenoh
 
 from fleet.faults import FaultyLink
@@ -139,5 +139,5 @@ class Answers:
         if into is None:
             into = self.in_links[link] = InLink(link, self._faults(link))
         if isinstance(msg, CanMsg):
-            return dataclasses.replace(msg, frames=into.receive(msg.frames, msg.t))
-        return dataclasses.replace(msg, commands=into.receive(msg.commands, msg.t))
+            return msgspec.structs.replace(msg, frames=into.receive(msg.frames, msg.t))
+        return msgspec.structs.replace(msg, commands=into.receive(msg.commands, msg.t))

@@ -23,6 +23,7 @@ from typing import Any
 from bench.costs import robot_hop_us, thread_handoff_us, world_record_us
 from bench.fleet_runs import fleet_lockstep_tick, paper_end_to_end, realtime_at_scale
 from bench.floor import fleet_message_sizes, run_floor
+from bench.goals import goal_table
 from bench.procs import ROOT
 from bench.world_step import bench_backend_tick, bench_world_step
 
@@ -65,11 +66,14 @@ def machine() -> dict[str, Any]:
 
 
 def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: float,
-             work: Path, log: Any) -> list[dict[str, Any]]:
-    """Floor and fleet at each N, interleaved: floor, queued floor, fleet, floor, ..."""
+             work: Path, log: Any, baseline: Path | None = None) -> list[dict[str, Any]]:
+    """Floor and fleet at each N, interleaved: floor, queued floor, one-put floor, fleet,
+    (the baseline tree's fleet), floor, ..."""
     floors: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
     queued: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
+    one_put: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
     fleets: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
+    befores: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
     warmup = max(5, min(50, floor_ticks // 10))
     for rep in range(reps):
         for n in sizes:
@@ -77,8 +81,13 @@ def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: floa
             floors[n].append(run_floor(n, floor_ticks, warmup=warmup))
             log(f"lockstep N={n} rep {rep + 1}/{reps}: floor, queued")
             queued[n].append(run_floor(n, floor_ticks, warmup=warmup, queued=True))
+            log(f"lockstep N={n} rep {rep + 1}/{reps}: floor, one put")
+            one_put[n].append(run_floor(n, floor_ticks, warmup=warmup, one_put=True))
             log(f"lockstep N={n} rep {rep + 1}/{reps}: fleet")
             fleets[n].append(fleet_lockstep_tick(n, fleet_duration, work))
+            if baseline is not None:
+                log(f"lockstep N={n} rep {rep + 1}/{reps}: fleet of {baseline}")
+                befores[n].append(fleet_lockstep_tick(n, fleet_duration, work, root=baseline))
     def floor_stats(runs: list[dict[str, Any]]) -> dict[str, Any]:
         ticks = [x for run in runs for x in run["tick_s"]]
         return {"runs": len(runs), "ticks": len(ticks),
@@ -90,9 +99,12 @@ def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: floa
     out = []
     for n in sizes:
         floor, floor_q = floor_stats(floors[n]), floor_stats(queued[n])
+        floor_one = floor_stats(one_put[n])
         floor_mean = floor["mean_ms"] / 1e3
         fleet_mean = (sum(r["simulation_s"] for r in fleets[n])
                       / sum(r["ticks"] for r in fleets[n]))
+        before_mean = (sum(r["simulation_s"] for r in befores[n])
+                       / sum(r["ticks"] for r in befores[n])) if befores[n] else None
         paired = [fl["mean_tick_s"] / (fr["elapsed_s"] / fr["ticks"])
                   for fr, fl in zip(floors[n], fleets[n])]
         out.append({
@@ -109,6 +121,11 @@ def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: floa
                       "tick_timeouts": sum(r["tick_timeouts"] for r in fleets[n])},
             "ratio_fleet_over_floor_mean": fleet_mean / floor_mean,
             "ratio_fleet_over_floor_queued_mean": fleet_mean / (floor_q["mean_ms"] / 1e3),
+            "floor_one_put": floor_one,
+            "ratio_fleet_over_floor_one_put_mean": fleet_mean / (floor_one["mean_ms"] / 1e3),
+            "baseline_mean_ms": None if before_mean is None else 1e3 * before_mean,
+            "ratio_baseline_over_floor_mean": (None if before_mean is None
+                                               else before_mean / floor_mean),
             "ratio_per_pair": paired,
         })
     return out
@@ -149,7 +166,8 @@ def cpu_per_tick(n: int, work: Path, log: Any, short: int = 200, long: int = 100
     return out
 
 
-def run_all(quick: bool, work: Path, log: Any) -> dict[str, Any]:
+def run_all(quick: bool, work: Path, log: Any, baseline: Path | None = None
+            ) -> dict[str, Any]:
     t0 = time.perf_counter()
     results: dict[str, Any] = {"meta": {**machine(), "quick": quick,
                                         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -160,7 +178,10 @@ def run_all(quick: bool, work: Path, log: Any) -> dict[str, Any]:
                                        work=work, log=log)
     else:
         results["lockstep"] = lockstep([3, 10, 20], reps=2, floor_ticks=1000,
-                                       fleet_duration=5.0, work=work, log=log)
+                                       fleet_duration=5.0, work=work, log=log,
+                                       baseline=baseline)
+        log("lockstep, 16-robot column")
+        results["column16"] = fleet_lockstep_tick(16, 5.0, work)
     results["cpu_per_tick"] = ([] if quick else
                                [cpu_per_tick(3, work, log, 200, 3000),
                                 cpu_per_tick(20, work, log, 200, 1500)])
@@ -234,6 +255,14 @@ def table(results: dict[str, Any]) -> str:
                  "the ratios are mean over mean")
     lines.append("   +queue: the floor with the fleet's callback -> SimpleQueue -> main-thread "
                  "hand-off per message")
+    lines.append("   one-put floor (the fleet's pattern since issue 14: the follower hears the "
+                 "leader's cmd), mean ms / fleet over it / baseline fleet mean ms, over the floor: "
+                 + "; ".join(f"N={r['n']} {r['floor_one_put']['mean_ms']:.3f} / "
+                             f"{r['ratio_fleet_over_floor_one_put_mean']:.2f}x / "
+                             f"{_ms(r.get('baseline_mean_ms'))}"
+                             + ("" if r.get("ratio_baseline_over_floor_mean") is None else
+                                f", {r['ratio_baseline_over_floor_mean']:.2f}x")
+                             for r in results["lockstep"] if "floor_one_put" in r))
     if results["cpu_per_tick"]:
         lines += ["", "   CPU per tick, all processes (long run - short run), ms: "
                   + "; ".join(f"N={c['n']} floor {c['floor']['cpu_ms_per_tick']:.2f} "
@@ -286,6 +315,7 @@ def table(results: dict[str, Any]) -> str:
                  "over the simulation / its wall time; startup = summary wall_time_s.startup,"
                  " from the world's session open; cmd->alive = from the command, by "
                  "events.jsonl)")
+    lines += ["", goal_table(results)]
     if "physics" in results:
         from bench import physics
 
@@ -300,6 +330,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="smallest sizes, few ticks")
     p.add_argument("--json", type=Path, default=DEFAULT_JSON, help="where to write results")
     p.add_argument("--keep", action="store_true", help="keep the run folders (printed)")
+    p.add_argument("--baseline", type=Path, default=None,
+                   help="a checkout of an older tree: its fleet runs beside this one's")
     args = p.parse_args(argv)
 
     def log(message: str) -> None:
@@ -307,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
 
     work = Path(tempfile.mkdtemp(prefix="bench-"))
     try:
-        results = run_all(args.quick, work, log)
+        results = run_all(args.quick, work, log, args.baseline)
     finally:
         if args.keep:
             log(f"run folders kept in {work}")

@@ -82,14 +82,14 @@ def _read_summary(out_dir: Path) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
-def run_fleet_cli(config: Path, out_dir: Path, extra: list[str], timeout: float
-                  ) -> tuple[float, dict[str, Any]]:
+def run_fleet_cli(config: Path, out_dir: Path, extra: list[str], timeout: float,
+                  root: Path = ROOT) -> tuple[float, dict[str, Any]]:
     """``python -m fleet run CONFIG --out OUT_DIR --quiet EXTRA``: (wall s, summary)."""
     proc: subprocess.Popen | None = None
     try:
         t0 = time.perf_counter()
         proc = start(["-m", "fleet", "run", str(config), "--out", str(out_dir), "--quiet",
-                      *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                      *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, root=root)
         out, err = proc.communicate(timeout=timeout)
         wall = time.perf_counter() - t0
     finally:
@@ -101,8 +101,8 @@ def run_fleet_cli(config: Path, out_dir: Path, extra: list[str], timeout: float
     return wall, _read_summary(out_dir)
 
 
-def fleet_lockstep_tick(n: int, duration: float, work: Path, timeout: float = 300.0
-                        ) -> dict[str, Any]:
+def fleet_lockstep_tick(n: int, duration: float, work: Path, timeout: float = 300.0,
+                        root: Path = ROOT) -> dict[str, Any]:
     """The fleet's mean lockstep tick at N robots: wall_time_s.simulation / ticks.
 
     The fleet exposes no per-tick wall times (summary.json has the simulation's total, the
@@ -111,7 +111,7 @@ def fleet_lockstep_tick(n: int, duration: float, work: Path, timeout: float = 30
     tag = f"n{n}-{time.monotonic_ns()}"
     # Peers, as the floor is: the same topology on both sides of the ratio.
     config = write_column_config(work / f"{tag}.yaml", n, duration=duration, zenoh_mode="peer")
-    wall, summary = run_fleet_cli(config, work / tag, ["--no-figures"], timeout)
+    wall, summary = run_fleet_cli(config, work / tag, ["--no-figures"], timeout, root)
     ticks = summary["ticks_completed"]
     if summary["outcome"] != "completed" or ticks <= 0:
         raise RuntimeError(f"fleet N={n}: {summary['outcome']}: {summary.get('error')}")

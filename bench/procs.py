@@ -35,19 +35,20 @@ def die_with_parent() -> None:
         sys.exit(1)
 
 
-def child_env() -> dict[str, str]:
+def child_env(root: Path = ROOT) -> dict[str, str]:
+    """`root`: whose code the child imports (the tree, or a baseline checkout of it)."""
     env = dict(os.environ)
     env[PARENT_ENV] = str(os.getpid())
     env["PYTHONUNBUFFERED"] = "1"
     pythonpath = env.get("PYTHONPATH")
-    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + pythonpath if pythonpath else "")
+    env["PYTHONPATH"] = str(root) + (os.pathsep + pythonpath if pythonpath else "")
     return env
 
 
 def start(args: Sequence[str], *, stdout: int | None = subprocess.DEVNULL,
-          stderr: int | None = subprocess.DEVNULL) -> subprocess.Popen:
-    """Start ``python ARGS`` in its own process group, cwd = the project root."""
-    return subprocess.Popen([sys.executable, *args], cwd=ROOT, env=child_env(),
+          stderr: int | None = subprocess.DEVNULL, root: Path = ROOT) -> subprocess.Popen:
+    """Start ``python ARGS`` in its own process group, cwd = the project root (`root`)."""
+    return subprocess.Popen([sys.executable, *args], cwd=root, env=child_env(root),
                             stdin=subprocess.DEVNULL, stdout=stdout, stderr=stderr,
                             start_new_session=True)
 

@@ -262,7 +262,7 @@ def robot_main(prefix: str, n: int, robot: int, endpoint: str, command_bytes: in
             session.declare_subscriber(f"{prefix}/world/sensor/{robot}",
                                        _callback(on_sensor, inbox)), \
             session.declare_subscriber(f"{prefix}/world/control", on_control):
-        lead_sub = None
+        lead_sub = follower_sub = None
         if not head:
             lead_key = "cmd" if one_put else "lead"
             lead_sub = session.declare_subscriber(f"{prefix}/robot/{robot - 1}/{lead_key}",
@@ -271,11 +271,24 @@ def robot_main(prefix: str, n: int, robot: int, endpoint: str, command_bytes: in
             pubs["cmd"] = session.declare_publisher(f"{prefix}/robot/{robot}/cmd")
             if has_follower and not one_put:
                 pubs["lead"] = session.declare_publisher(f"{prefix}/robot/{robot}/lead")
-            _wait_for(lambda: all(p.matching_status.matching for p in pubs.values()),
-                      STARTUP_TIMEOUT_S, f"robot {robot}: no subscriber")
+            # One put: the cmd publisher matches once the world subscribes; the follower's
+            # token (declared after its subscriptions) says it hears us too, as in the fleet.
+            follower_in = threading.Event()
+            if one_put and has_follower:
+                follower_sub = session.liveliness().declare_subscriber(
+                    f"{prefix}/alive/robot/{robot + 1}",
+                    lambda s: follower_in.set() if s.kind == zenoh.SampleKind.PUT else None,
+                    history=True)
+            else:
+                follower_in.set()
+            _wait_for(lambda: all(p.matching_status.matching for p in pubs.values())
+                      and follower_in.is_set(), STARTUP_TIMEOUT_S,
+                      f"robot {robot}: no subscriber")
             with session.liveliness().declare_token(f"{prefix}/alive/robot/{robot}"):
                 _serve(inbox, end, lifetime)
         finally:
+            if follower_sub is not None:
+                follower_sub.undeclare()
             if lead_sub is not None:
                 lead_sub.undeclare()
             for pub in pubs.values():

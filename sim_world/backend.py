@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from itertools import chain, repeat
 from typing import Any
 
 import can
@@ -49,9 +50,9 @@ class SimWorld(WorldBackend):
         true = relative_measurements(self.poses, self.leaders, self.followers)
         l_ij, psi, beta = noisy_measurements(self.rng, true, self.noise_std) if self.noisy else true
         readings: dict[int, Reading | None] = {self.robot_ids[0]: None}
-        for robot, l_n, psi_n, beta_n in zip(self.robot_ids[1:], l_ij.tolist(), psi.tolist(),
-                                             beta.tolist()):
-            readings[robot] = Reading(tick, t, l_n, psi_n, beta_n)
+        # Whole columns into the tuples at once: no Python statement per robot.
+        readings.update(zip(self.robot_ids[1:], map(
+            Reading, repeat(tick), repeat(t), l_ij.tolist(), psi.tolist(), beta.tolist())))
         return readings
 
     def restore(self, poses: np.ndarray) -> None:
@@ -71,7 +72,9 @@ class SimWorld(WorldBackend):
             v = np.array([b[0] for b in body])
             w = np.array([b[1] for b in body])
         else:
-            vw = np.array([commands[r] for r in self.robot_ids], dtype=float)
+            m = len(self.robot_ids)
+            vw = np.fromiter(chain.from_iterable(map(commands.__getitem__, self.robot_ids)),
+                             float, count=2 * m).reshape(m, 2)
             v, w, cut = saturate_to_ellipse(vw[:, 0], vw[:, 1], self.a, self.b)
             self.saturation_counts += cut
         self.poses = unicycle_step(self.poses, v, w, dt)

@@ -27,13 +27,15 @@ import difflib
 import fnmatch
 import heapq
 import math
+import numbers
 import re
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+if TYPE_CHECKING:  # numpy is imported where a stream is made (issue 14: a robot without
+    import numpy as np  # faulty links needs none, ~15 MB of its memory)
 
 from fleet.driver_faults import DriverFault
 
@@ -72,8 +74,10 @@ def rng_for(seed: int, name: str) -> np.random.Generator:
     bytes, never through Python's salted ``hash()``. Give each consumer its own name (the link
     name for a link, ``sensor-faults/<id>`` for a robot's sensor, as `FaultPlan` does).
     """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    import numpy as np
+
     crc = zlib.crc32(name.encode("utf-8"))
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed), crc])))
 
@@ -87,10 +91,13 @@ def _join(path: str, key: str) -> str:
     return f"{path}{key}" if key.startswith("[") else f"{path}.{key}"
 
 
+def _plain(value: Any) -> Any:
+    """A numpy scalar as the Python number it is (numpy's types, without importing it)."""
+    return value.item() if type(value).__module__ == "numpy" and hasattr(value, "item") else value
+
+
 def _show(value: Any) -> str:
-    if isinstance(value, np.generic):
-        value = value.item()
-    return repr(value)
+    return repr(_plain(value))
 
 
 def _fail(where: str, path: str, rule: str, value: Any) -> ValueError:
@@ -121,7 +128,7 @@ def _required(value: Mapping[str, Any], key: str, where: str, path: str) -> Any:
 
 
 def _number(value: Any, where: str, path: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise _fail(where, path, "must be a number", value)
     return float(value)
 
@@ -703,7 +710,7 @@ def fault_event(t: float, kind: str, target: str, **params: Any) -> dict[str, An
 
     numpy scalars in params become Python numbers so the record serialises as JSON or msgpack.
     """
-    plain = {k: v.item() if isinstance(v, np.generic) else v for k, v in params.items()}
+    plain = {k: _plain(v) for k, v in params.items()}
     return {"t": float(t), "kind": kind, "target": target, "params": plain}
 
 

@@ -15,10 +15,12 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-import numpy as np
 import yaml
+
+if TYPE_CHECKING:  # imported where a table is read: `fleet robot` builds the whole CLI,
+    import numpy as np  # whose `sweep` imports this module, and needs no numpy (issue 14)
 
 from fleet.runfolder import layout
 from fleet.scenario.config import ScenarioConfig, load_config
@@ -82,6 +84,8 @@ def read_dicts(path: Path, columns: Sequence[str]) -> list[dict[str, str]]:
 
 def read_table(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray]:
     """The named numeric columns of a run's CSV, one float array each."""
+    import numpy as np
+
     rows = _records(path, columns, lambda fields: [float(f) for f in fields])
     data = np.asarray(rows, dtype=float).reshape(len(rows), len(columns))
     return {c: data[:, k] for k, c in enumerate(columns)}
@@ -122,6 +126,8 @@ def typed_fields(names: Sequence[str], line: str) -> dict[str, int | float | Non
 
 def as_ids(path: Path, column: str, values: np.ndarray) -> np.ndarray:
     """A float column of robot ids as ints; ValueError naming the file if one is not."""
+    import numpy as np
+
     ids = np.rint(values)
     if not np.all(np.isfinite(values)) or np.any(np.abs(ids - values) > 1e-9):
         raise ValueError(f"{path}: column {column!r} must hold integer robot ids")
@@ -219,6 +225,8 @@ def read_scenario(run_dir: Path) -> ScenarioConfig:
 def last_recorded_tick(out_dir: Path, config: ScenarioConfig
                        ) -> tuple[int, np.ndarray, dict[int, tuple[float, float]]] | None:
     """The last tick whose every robot row made it to states.csv: (k, poses, applied)."""
+    import numpy as np
+
     path = Path(out_dir) / layout.STATES_FILE
     if not path.exists():
         return None

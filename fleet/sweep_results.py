@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import IO, Any
 
 from fleet.runfolder import layout
-from fleet.runfolder.metrics import max_over_pairs
 from fleet.scenario.config import ConfigError
 from fleet.sweep import Job, SweepSpec, format_value
 
@@ -29,6 +28,10 @@ def _fmt(value: float | None, spec: str = ".6g") -> str:
 def make_row(spec: SweepSpec, job: Job, exit_code: int, summary: Mapping[str, Any] | None,
              errors: Sequence[str], wall_s: float) -> dict[str, str]:
     """One results.csv row from a run's exit code and summary.json (if any)."""
+    # Here, not at the top: `fleet robot` builds the whole CLI, this module with it, and a
+    # robot needs no numpy (issue 14, memory per robot).
+    from fleet.runfolder.metrics import max_over_pairs
+
     errors = list(errors)
     pairs = summary.get(layout.PAIRS, {}) if summary else {}
     final_e = max_over_pairs(pairs, layout.FINAL_E)

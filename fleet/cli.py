@@ -119,6 +119,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     from fleet.launcher import run_fleet
 
     config, overrides = _load(args)
+    if not args.no_figures:  # issue 14: matplotlib's ~0.7 s import overlaps the run
+        import importlib
+        import threading
+
+        threading.Thread(target=importlib.import_module, args=("fleet.report",),
+                         name="import-report", daemon=True).start()
     result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
                        allow_infeasible=args.allow_infeasible,
                        show_progress=not args.quiet, router=args.router, record=args.record,

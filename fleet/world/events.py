@@ -19,6 +19,7 @@ class EventLog(contextlib.AbstractContextManager["EventLog"]):
         self.path = path
         self.append = append
         self._file: TextIO | None = None
+        self._pending: list[str] = []  # lines not yet handed to `take` (the truth message)
 
     def __enter__(self) -> EventLog:
         self._file = open(self.path, "a" if self.append else "w", encoding="utf-8")
@@ -34,8 +35,15 @@ class EventLog(contextlib.AbstractContextManager["EventLog"]):
             return  # not open yet (before the run) or closed: nothing to record into
         record = fault_event(round(t, 9), kind, target, **params)
         record["wall"] = round(time.time(), 6)
-        self._file.write(json.dumps(record) + "\n")
+        line = json.dumps(record)
+        self._file.write(line + "\n")
         self._file.flush()
+        self._pending.append(line)
+
+    def take(self) -> list[str]:
+        """The lines written since the last call, for observers on the wire."""
+        lines, self._pending = self._pending, []
+        return lines
 
     def planned_faults(self, plan: FaultPlan) -> None:
         """The run's fault plan as events, so that a figure can shade what was planned."""

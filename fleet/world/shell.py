@@ -45,6 +45,7 @@ from fleet.wire.contract import (
     MessageError,
     decode_stats,
     encode_control,
+    encode_truth,
     newest,
 )
 from fleet.world.answers import Answer, Answers
@@ -53,6 +54,7 @@ from fleet.world.can_side import CanSide
 from fleet.world.events import EventLog
 from fleet.world.sensing import SensorSide
 from fleet.world.summary import WorldStats, build_summary, status_snapshot
+from fleet.world.truth import truth_message
 
 log = logging.getLogger("fleet.world")
 
@@ -194,6 +196,7 @@ class WorldNode:
                                  self.inbox, stack, session)
             self.matched |= sensors.matched_at_start
             control = enter(session.declare_publisher(self.keys.control()))
+            self.truth = enter(session.declare_publisher(self.keys.truth()))
             enter(session.declare_queryable(self.keys.status(), self._on_status_query))
             enter(session.liveliness().declare_token(self.keys.alive_world()))
             self.recorder = enter(RunRecorder(self.out_dir, self.config, append=self.resume))
@@ -333,6 +336,10 @@ class WorldNode:
             self.recorder.record_tick(t, poses, applied, errors,
                                       {r: ellipses.get(r, math.nan) for r in self.robot_ids},
                                       sent)
+            # One message per tick for observers (recorder, viewer): poses live only here.
+            self.truth.put(encode_truth(truth_message(
+                self.config, self.answers.tick, t, poses, applied, sent, errors,
+                self.events.take())))
         else:
             self.recorder.record_commands(t, sent)  # a world without ground truth
         if self.answers.tick % 50 == 0 or self.answers.tick == self.config.n_ticks - 1:

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from fleet.node.session import SessionOptions, robot_options, world_options
+from fleet.scenario.catalog import CatalogError
 from fleet.scenario.config import ConfigError, ScenarioConfig, load_config
 
 EXIT_CONFIG = 2
@@ -101,7 +102,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     config, overrides = _load(args)
     result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
                        allow_infeasible=args.allow_infeasible,
-                       show_progress=not args.quiet, router=args.router, record=args.record)
+                       show_progress=not args.quiet, router=args.router, record=args.record,
+                       live_port=args.live)
     figures: list[Path] = []
     if result.summary is not None and not args.no_figures:
         from fleet.report import write_figures
@@ -299,10 +301,67 @@ def cmd_check(args: argparse.Namespace) -> int:
     return code
 
 
+# --- the package and the viewer: `fleet examples`, `fleet init`, `fleet view` ----------------
+
+
+def cmd_examples(args: argparse.Namespace) -> int:
+    from fleet.scenario.catalog import examples_root, list_examples
+
+    examples = list_examples()
+    width = max((len(name) for name, _ in examples), default=0)
+    for name, description in examples:
+        print(f"{name:<{width}}  {description}")
+    print(f"(in {examples_root()}; run one with `fleet run NAME`, copy them with "
+          "`fleet init DIR`)")
+    return 0
+
+
+def cmd_init(args: argparse.Namespace) -> int:
+    from fleet.scenario.catalog import copy_examples
+
+    written = copy_examples(args.dir)
+    print(f"copied {len(written)} files to {args.dir}/ (try: fleet run "
+          f"{Path(args.dir) / 'paper.yaml'})")
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from fleet.mcap import live
+
+    _die_with_parent()
+    return live.run_from_args(args)
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("column-fleet")
+    except PackageNotFoundError:  # run from a checkout that was never installed
+        return "unknown (not installed)"
+
+
+def _add_package_commands(sub: Any) -> None:
+    from fleet.mcap import live
+
+    p = sub.add_parser("view", help="serve a running run live to Foxglove (WebSocket, "
+                                    "127.0.0.1), from its Zenoh traffic")
+    live.add_arguments(p)
+    p.set_defaults(func=cmd_view)
+
+    p = sub.add_parser("examples", help="list the example scenarios shipped with fleet")
+    p.set_defaults(func=cmd_examples)
+
+    p = sub.add_parser("init", help="copy the example scenarios into a folder, to edit")
+    p.add_argument("dir", type=Path, help="the folder to copy them into (made if absent)")
+    p.set_defaults(func=cmd_init)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fleet", description="Column formation control as a multi-process fleet over Zenoh")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--version", action="version", version=f"fleet {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("run", help="run a scenario: the world and every robot as processes")
@@ -315,6 +374,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--animate", action="store_true", help="also write figures/column.gif")
     p.add_argument("--record", action="store_true",
                    help="record every message to run.mcap (with the run folder's tables)")
+    from fleet.mcap.live import DEFAULT_PORT, port_number
+
+    p.add_argument("--live", nargs="?", const=DEFAULT_PORT, type=port_number, metavar="PORT",
+                   help=f"serve the run live to Foxglove on ws://127.0.0.1:PORT "
+                        f"(default {DEFAULT_PORT})")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("world", help="run the world process by hand")
@@ -428,17 +492,25 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write figures/column.gif: the column and each command in its "
                         "ellipse")
     p.set_defaults(func=cmd_report)
+    _add_package_commands(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if isinstance(getattr(args, "config", None), str):  # `fleet run paper`: a shipped one
+        from fleet.scenario.catalog import resolve_scenario
+
+        args.config = resolve_scenario(args.config)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         return args.func(args)
     except ConfigError as exc:
         print(f"config error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    except CatalogError as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     except TimeoutError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -129,7 +129,8 @@ def _pump_lines(stream: IO[bytes], into: queue.SimpleQueue) -> None:
 def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
               overrides: Mapping[str, Any], allow_infeasible: bool, show_progress: bool = True,
               extra_world_args: Sequence[str] = (), extra_robot_args: Sequence[str] = (),
-              router: bool = False, record: bool = False) -> RunResult:
+              router: bool = False, record: bool = False,
+              live_port: int | None = None) -> RunResult:
     """Run one scenario as a fleet of processes; returns when every process is gone."""
     from tqdm import tqdm
 
@@ -182,6 +183,13 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
             # Before any robot: the recorder must see tick 0.
             recorder = _start_recorder(fleet, run_id, out_dir / "run.mcap",
                                        world_net if through_router else ["--connect", endpoint])
+        if live_port is not None:  # `--live`: a Foxglove server, started like the recorder
+            from fleet.mcap.live import viewer_args
+
+            _start_and_wait_ready(fleet, "viewer", viewer_args(
+                run_id, live_port, world_net if through_router else ["--connect", endpoint]))
+            print(f"live: ws://127.0.0.1:{live_port} (Foxglove: Open connection)"
+                  if live_port else "live: see logs/viewer.log for the port", file=sys.stderr)
         for robot in config.robots:
             start_robot(robot.id)
         while True:
@@ -196,7 +204,7 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
             break
         deadline = time.monotonic() + ROBOT_EXIT_GRACE_S
         for child in fleet.running():
-            if child.name in ("router", "recorder"):
+            if child.name in ("router", "recorder", "viewer"):
                 continue  # they serve until told to stop
             try:
                 child.process.wait(max(0.0, deadline - time.monotonic()))
@@ -212,9 +220,9 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     summary_path = out_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
     if recorder is not None:
-        from fleet.mcap.record import record_run_folder
+        from fleet.mcap.foxglove_file import finish_recording
 
-        record_run_folder(out_dir, out_dir / "run.mcap")
+        finish_recording(out_dir, out_dir / "run.mcap")
     failures = fleet.failures(scheduled)
     if summary is not None and summary.get("outcome") not in ("completed", "stopped"):
         failures.append(f"world: {summary.get('error')}")

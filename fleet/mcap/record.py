@@ -490,8 +490,9 @@ def _decode_record(channel: Channel, message: Message) -> Record:
         payload = str(decoded.get(LINE_FIELD, "")).encode()
     else:
         payload = b""
-    return Record(source, channel.topic, message.log_time, message.publish_time, payload,
-                   decoded)
+    # A finished recording names channels by stable topics; the key is in the metadata.
+    topic = channel.metadata.get("key", channel.topic)
+    return Record(source, topic, message.log_time, message.publish_time, payload, decoded)
 
 
 def read_mcap(path: Path | str, *, sources: Collection[str] = ZENOH_SOURCES
@@ -575,7 +576,7 @@ def _copy_recording(path: Path, sink: McapSink, sim_to_wall: dict[int, int]) -> 
         elif isinstance(record, Metadata):
             if record.name != RUN_METADATA:
                 sink.writer.add_metadata(record.name, record.metadata)
-        elif isinstance(record, Record) and record.source != SOURCE_RUN:
+        elif isinstance(record, Record) and record.source not in (SOURCE_RUN, "foxglove"):
             data = dict(record.decoded)
             if record.source in ZENOH_SOURCES:
                 data[PAYLOAD_FIELD] = base64.b64encode(record.payload).decode("ascii")

@@ -1,0 +1,205 @@
+"""`fleet view`: serve a run live to Foxglove over its WebSocket protocol (foxglove-sdk).
+
+It subscribes to the run's Zenoh traffic (``world/truth`` once per tick, the CAN frames,
+the end of the run) and logs the same channels as a finished recording
+(`fleet.mcap.foxglove_view`) on foxglove-sdk's server, on 127.0.0.1. It is an observer
+only: nothing in the run waits for it. It converts a tick only while some client is
+subscribed (the first one is converted anyway, so that the channels are advertised), and
+when it falls behind it drops the oldest ticks rather than queue them: a slow viewer never
+holds the run back. Log times are simulated time (ns from the run's start).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterable
+
+import foxglove
+import zenoh
+from foxglove.websocket import ChannelView, Client
+
+from fleet.mcap import foxglove_view as view
+from fleet.mcap.record import add_zenoh_arguments, session_options_from_args
+from fleet.node.session import SessionOptions, make_config
+from fleet.wire.contract import ControlMsg, Keys, MessageError, decode_can, decode_control
+from fleet.wire.contract import decode_truth as decode_truth_msg
+
+log = logging.getLogger("fleet.mcap.live")
+
+DEFAULT_PORT = 8765
+EXIT_NO_SERVER = 1
+HOST = "127.0.0.1"  # loopback only: a viewer on another host connects through an SSH tunnel
+MAX_BACKLOG = 256  # queued Zenoh messages beyond which ticks are dropped, not converted
+TF_SEEN = {view.TF_TOPIC, view.SCENE_TOPIC}
+
+
+class _Subscribers:
+    """How many client subscriptions the server has (its listener callbacks)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.count = 0
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        with self._lock:
+            self.count += 1
+
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
+        with self._lock:
+            self.count = max(0, self.count - 1)
+
+
+class LiveChannels:
+    """Foxglove channels made on first use, in one context (the server's)."""
+
+    def __init__(self, context: foxglove.Context) -> None:
+        self.context = context
+        self.channels: dict[str, foxglove.Channel] = {}
+        self.logged = 0
+
+    def log(self, messages: Iterable[view.ViewMessage]) -> None:
+        for msg in messages:
+            channel = self.channels.get(msg.topic)
+            if channel is None:
+                s = msg.schema
+                channel = foxglove.Channel(
+                    msg.topic, schema=foxglove.Schema(name=s.name, encoding=s.encoding,
+                                                      data=s.data),
+                    message_encoding=s.message_encoding, context=self.context)
+                self.channels[msg.topic] = channel
+            channel.log(msg.data, log_time=msg.log_time_ns)
+            self.logged += 1
+
+    def close(self) -> None:
+        for channel in self.channels.values():
+            channel.close()
+
+
+def convert(keys: Keys, key: str, payload: bytes) -> list[view.ViewMessage]:
+    """The well-known messages of one Zenoh sample of the run."""
+    if key == keys.truth():
+        msg = decode_truth_msg(key, payload)
+        ns = int(round(msg.t * 1e9))
+        out = view.view_truth(msg, ns)
+        for line in msg.events:
+            event = view.view_event(line, ns)
+            if event is not None:
+                out.append(event)
+        return out
+    if key == keys.control():
+        control: ControlMsg = decode_control(key, payload)
+        return [view.view_log(f"run ended at tick {control.tick}", 0)]
+    msg_can = decode_can(key, payload)
+    direction = key.rsplit("/", 1)[1]
+    return list(view.view_can(keys.robot_of(key), direction, msg_can.t, msg_can.frames,
+                              int(round(msg_can.t * 1e9))))
+
+
+def main(run_id: str, options: SessionOptions, *, port: int = DEFAULT_PORT,
+         ready: Callable[[int], None] | None = None, handle_signals: bool = True,
+         duration: float | None = None) -> int:
+    """Serve run `run_id` on ws://127.0.0.1:`port` until SIGINT/SIGTERM or `duration` s;
+    `ready(port)` once the server listens and the subscriptions are declared."""
+    keys = Keys(run_id)
+    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    if handle_signals:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda signum, _f: inbox.put(("stop", "", b"")))
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        inbox.put(("put", str(sample.key_expr), sample.payload.to_bytes()))
+
+    context = foxglove.Context()
+    subscribers = _Subscribers()
+    try:
+        server = foxglove.start_server(name=f"fleet {run_id}", host=HOST, port=port,
+                                       context=context, server_listener=subscribers)
+    except RuntimeError as exc:  # foxglove-sdk's FoxgloveError: the port is taken
+        log.error("cannot serve on %s:%d: %s", HOST, port, exc)
+        return EXIT_NO_SERVER
+    channels = LiveChannels(context)
+    dropped = 0
+    try:
+        with zenoh.open(make_config(options)) as session, contextlib.ExitStack() as stack:
+            for expr in (keys.truth(), keys.all_can_tx(), f"{keys.prefix}/robot/*/can/rx",
+                         keys.control()):
+                stack.enter_context(session.declare_subscriber(expr, on_sample))
+            log.info("serving run %s on ws://%s:%d", run_id, HOST, server.port)
+            if ready is not None:
+                ready(server.port)
+            deadline = None if duration is None else time.monotonic() + duration
+            while True:
+                timeout = 0.5 if deadline is None else max(0.0, deadline - time.monotonic())
+                try:
+                    kind, key, payload = inbox.get(timeout=min(timeout, 0.5))
+                except queue.Empty:
+                    if deadline is not None and time.monotonic() >= deadline:
+                        break
+                    continue
+                if kind == "stop":
+                    break
+                if key == keys.truth() and TF_SEEN.issubset(channels.channels):
+                    # The tick's channels are advertised: convert only what someone sees.
+                    behind = inbox.qsize() > MAX_BACKLOG
+                    dropped += behind
+                    if behind or not subscribers.count:
+                        continue
+                try:
+                    channels.log(convert(keys, key, payload))
+                except MessageError as exc:
+                    log.warning("not shown: %s", exc)
+    finally:
+        channels.close()
+        server.stop()
+    log.info("viewer: %d messages served, %d ticks dropped behind", channels.logged, dropped)
+    return 0
+
+
+# --- command line ---------------------------------------------------------------------------
+
+
+def port_number(text: str) -> int:
+    """A TCP port, 0 for any free one (an argparse type: a bad one is a usage error)."""
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port 0..65535, got {text!r}")
+    return port
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--run-id", required=True, help="the run's key prefix fleet/<run-id>")
+    parser.add_argument("--port", type=port_number, default=DEFAULT_PORT,
+                        help=f"WebSocket port on {HOST} (default {DEFAULT_PORT}; 0: any free)")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="stop after this many s of wall time (default: at SIGINT/SIGTERM)")
+    parser.add_argument("--ready-line", action="store_true",
+                        help='print {"ready": URL, "port": N} as one JSON line once serving')
+    add_zenoh_arguments(parser)
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    def ready(port: int) -> None:
+        url = f"ws://{HOST}:{port}"
+        if args.ready_line:
+            print(json.dumps({"ready": url, "port": port}), flush=True)
+        else:
+            print(f"serving run {args.run_id} on {url} (Foxglove: Open connection > "
+                  f"Foxglove WebSocket)", flush=True)
+
+    return main(args.run_id, session_options_from_args(args), port=args.port, ready=ready,
+                duration=args.duration)
+
+
+def viewer_args(run_id: str, port: int, network: list[str]) -> list[str]:
+    """`fleet view`'s arguments for a launcher that starts it beside a run."""
+    return ["view", "--run-id", run_id, "--port", str(port), "--ready-line", *network]

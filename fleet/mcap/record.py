@@ -109,6 +109,9 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "fleet.Stats": _object({"schema": _INT, "robot": _INT, "links": {"type": "object"},
                             "last_error": {"type": "string"}, PAYLOAD_FIELD: _B64},
                            "fleet.Stats"),
+    "fleet.Truth": _object({"schema": _INT, "tick": _INT, "t": _NUM,
+                            "robots": {"type": "array"}, "errors": {"type": "array"},
+                            "events": {"type": "array"}, PAYLOAD_FIELD: _B64}, "fleet.Truth"),
     "fleet.Raw": _object({PAYLOAD_FIELD: _B64, "value": {},
                           "_error": {"type": "string"}}, "fleet.Raw"),
     "fleet.Liveliness": _object({"alive": {"type": "boolean"}, "key": {"type": "string"}},
@@ -127,6 +130,7 @@ _KINDS = (
     (re.compile(r"^robot/[^/]+/(cmd|lead)$"), "fleet.Command"),
     (re.compile(r"^world/control$"), "fleet.Control"),
     (re.compile(r"^robot/[^/]+/stats$"), "fleet.Stats"),
+    (re.compile(r"^world/truth$"), "fleet.Truth"),
 )
 
 

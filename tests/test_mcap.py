@@ -19,7 +19,14 @@ from mcap.reader import make_reader
 
 from fleet.mcap.record import csvs_from_mcap, read_mcap, record_run_folder, report_from_mcap
 from fleet.node.session import SessionOptions, free_loopback_port, make_config
-from fleet.wire.contract import Keys, decode_command, decode_control, decode_sensor, decode_stats
+from fleet.wire.contract import (
+    Keys,
+    decode_command,
+    decode_control,
+    decode_sensor,
+    decode_stats,
+    decode_truth,
+)
 
 RUN_ID = "mcaptest"
 ROBOTS = (1, 2, 3)
@@ -89,6 +96,8 @@ def decode(key: str, payload: bytes, keys: Keys) -> object:
         return decode_control(key, payload)
     if rel.endswith("/stats"):
         return decode_stats(key, payload)
+    if rel == "world/truth":
+        return decode_truth(key, payload)
     assert rel.endswith(("/cmd", "/lead")), key
     return decode_command(key, payload)
 
@@ -127,7 +136,8 @@ def test_recording_holds_every_message_of_the_run(recorded: tuple[Path, Path]) -
         assert counts[keys.lead(leader)] == ticks
         assert items[keys.lead(leader)] == summary["links"][f"lead/{leader}->{leader + 1}"]["sent"]
     assert counts[keys.control()] == 1
-    assert len(counts) == 3 * 3 + 2 + 1
+    assert counts[keys.truth()] == ticks  # the world's ground truth, once per tick
+    assert len(counts) == 3 * 3 + 2 + 1 + 1
     assert by_topic[keys.sensor(1)] == ticks  # the library sees the same channels
     liveliness = [m for m in read_mcap(recording, sources=("liveliness",))]
     assert {m.topic for m in liveliness} >= {keys.alive_world(), keys.alive_robot(1)}

@@ -11,7 +11,7 @@ or looks like a path, is left alone.
 from __future__ import annotations
 
 import shutil
-from importlib import resources
+import importlib.util
 from pathlib import Path
 
 SCENARIO_SUFFIXES = (".yaml", ".yml")
@@ -29,11 +29,15 @@ def examples_root() -> Path:
     if (checkout / "configs").is_dir() and (checkout / "pyproject.toml").is_file():
         return checkout / "configs"
     try:
-        root = resources.files("fleet.examples")
-    except ModuleNotFoundError as exc:
+        # A data-only package (no __init__.py): a namespace package, with a folder.
+        spec = importlib.util.find_spec("fleet.examples")
+    except ModuleNotFoundError:
+        spec = None
+    locations = list(spec.submodule_search_locations or []) if spec is not None else []
+    if not locations:
         raise CatalogError("this installation ships no example scenarios "
-                           "(no fleet.examples package, no configs/ folder)") from exc
-    return Path(str(root))
+                           "(no fleet.examples package, no configs/ folder)")
+    return Path(locations[0])
 
 
 def list_examples() -> list[tuple[str, str]]:

@@ -145,18 +145,20 @@ def _json(obj: dict[str, Any]) -> bytes:
 
 
 @lru_cache(maxsize=256)
-def _body(n: int, robot: int) -> dict[str, list[Any]]:
+def _body(n: int, robot: int
+          ) -> tuple[list[fg.CylinderPrimitive], list[fg.ArrowPrimitive], list[fg.TextPrimitive]]:
+    """A robot's disc, its heading arrow (along the frame's x: the robot's heading), its id."""
     color = _palette(n)
-    return {"cylinders": [fg.CylinderPrimitive(
+    return ([fg.CylinderPrimitive(
                 pose=_pose(0.0, 0.0), size=fg.Vector3(x=2 * BODY_RADIUS, y=2 * BODY_RADIUS,
                                                       z=0.05),
                 bottom_scale=1.0, top_scale=1.0, color=color)],
-            "arrows": [fg.ArrowPrimitive(pose=_pose(0.0, 0.0), shaft_length=2 * BODY_RADIUS,
-                                         shaft_diameter=0.04, head_length=0.12,
-                                         head_diameter=0.1, color=color)],
-            "texts": [fg.TextPrimitive(pose=_pose(0.0, BODY_RADIUS + 0.1), billboard=True,
-                                       font_size=14.0, scale_invariant=True, color=color,
-                                       text=str(robot))]}
+            [fg.ArrowPrimitive(pose=_pose(0.0, 0.0), shaft_length=2 * BODY_RADIUS,
+                               shaft_diameter=0.04, head_length=0.12, head_diameter=0.1,
+                               color=color)],
+            [fg.TextPrimitive(pose=_pose(0.0, BODY_RADIUS + 0.1), billboard=True,
+                              font_size=14.0, scale_invariant=True, color=color,
+                              text=str(robot))])
 
 
 @lru_cache(maxsize=256)
@@ -201,9 +203,10 @@ def view_truth(msg: TruthMsg, log_time_ns: int) -> list[ViewMessage]:
     entities = []
     by_id = {r.robot: r for r in msg.robots}
     for n, r in enumerate(msg.robots):
+        cylinders, arrows, texts = _body(n, r.robot)
         entities.append(fg.SceneEntity(
             timestamp=stamp, frame_id=frame_of(r.robot), id=f"robot/{r.robot}",
-            frame_locked=True, **_body(n, r.robot)))
+            frame_locked=True, cylinders=cylinders, arrows=arrows, texts=texts))
         leader = by_id.get(r.robot - 1)
         if leader is None:
             continue
@@ -247,12 +250,13 @@ def view_truth(msg: TruthMsg, log_time_ns: int) -> list[ViewMessage]:
             "t": msg.t, "leader": e.leader, "follower": e.follower, "x_err": e.x_err,
             "y_err": e.y_err, "E": math.hypot(e.x_err, e.y_err)}))
     for r in msg.robots:
-        sent = r.sent or (None, None)
-        ellipse = (sent[0] ** 2 / r.a ** 2 + sent[1] ** 2 / r.b ** 2
-                   if r.sent is not None and r.a > 0 and r.b > 0 else None)
+        v_sent, w_sent = r.sent if r.sent is not None else (None, None)
+        ellipse = (v_sent ** 2 / r.a ** 2 + w_sent ** 2 / r.b ** 2
+                   if v_sent is not None and w_sent is not None and r.a > 0 and r.b > 0
+                   else None)
         emit(command_topic(r.robot), COMMAND, _json({
-            "t": msg.t, "robot": r.robot, "v_sent": _finite(sent[0]),
-            "w_sent": _finite(sent[1]), "v": _finite(r.v), "w": _finite(r.w),
+            "t": msg.t, "robot": r.robot, "v_sent": _finite(v_sent),
+            "w_sent": _finite(w_sent), "v": _finite(r.v), "w": _finite(r.w),
             "ellipse": _finite(ellipse)}))
     return out
 

@@ -23,7 +23,7 @@ from collections.abc import Callable, Iterable
 
 import foxglove
 import zenoh
-from foxglove.websocket import ChannelView, Client
+from foxglove.websocket import ChannelView, Client, ServerListener
 
 from fleet.mcap import foxglove_view as view
 from fleet.mcap.record import add_zenoh_arguments, session_options_from_args
@@ -40,7 +40,7 @@ MAX_BACKLOG = 256  # queued Zenoh messages beyond which ticks are dropped, not c
 TF_SEEN = {view.TF_TOPIC, view.SCENE_TOPIC}
 
 
-class _Subscribers:
+class _Subscribers(ServerListener):
     """How many client subscriptions the server has (its listener callbacks)."""
 
     def __init__(self) -> None:

@@ -10,8 +10,8 @@ or looks like a path, is left alone.
 
 from __future__ import annotations
 
-import shutil
 import importlib.util
+import shutil
 from pathlib import Path
 
 SCENARIO_SUFFIXES = (".yaml", ".yml")

@@ -3,20 +3,39 @@
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import logging
 import os
-import signal
 import sys
 from pathlib import Path
 from typing import Any
 
-from fleet.node.session import SessionOptions, robot_options, world_options
+from fleet.node.idclaim import ClaimRefused
+from fleet.node.session import (
+    SessionOptions,
+    add_run_id_argument,
+    add_zenoh_arguments,
+    options_from_args,
+    robot_options,
+    world_options,
+)
 from fleet.scenario.catalog import CatalogError
 from fleet.scenario.config import ConfigError, ScenarioConfig, load_config
+from robots.registry import PluginError
+
+
+def check_plugins(config: ScenarioConfig) -> None:
+    """Every controller, trajectory and world the scenario names resolves and builds (the
+    scenario model does not know the registry); a failure is a ConfigError of the file."""
+    from robots.registry import check_plugins as check
+
+    try:
+        check(config)
+    except PluginError as exc:
+        raise ConfigError(config.source, exc.key, exc.rule) from exc
 
 EXIT_CONFIG = 2
+EXIT_REFUSED = 5  # --id auto: the world has no id left for this robot
 
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
@@ -44,12 +63,8 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
 
 
 def _zenoh_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--mode", choices=("peer", "client"), help="Zenoh mode")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="Zenoh endpoint to connect to (repeatable)")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="Zenoh endpoint to listen on (repeatable)")
-    p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file")
+    add_zenoh_arguments(p)
+    add_run_id_argument(p)
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -64,6 +79,7 @@ def _load(args: argparse.Namespace) -> tuple[ScenarioConfig, dict[str, Any]]:
     overrides = _overrides(args)
     config = load_config(args.config, overrides,
                          allow_infeasible=True if args.allow_infeasible else None)
+    check_plugins(config)
     for leader, follower, result in config.feasibility:
         if not result.feasible:
             logging.getLogger("fleet").warning(
@@ -77,22 +93,26 @@ def _session_options(args: argparse.Namespace, config: ScenarioConfig,
     """The CLI's network options, else the scenario's; `own_config` is the process's own
     Zenoh config in the scenario (its credentials), before the shared one."""
     z = config.zenoh
-    return SessionOptions(
-        mode=args.mode or ("peer" if z.mode == "auto" else z.mode),
-        connect=tuple(args.connect) or z.connect,
-        listen=tuple(args.listen) or z.listen,
-        config_file=args.zenoh_config or own_config or z.config_file,
-    )
+    return options_from_args(args, SessionOptions(
+        mode="peer" if z.mode == "auto" else z.mode, connect=z.connect, listen=z.listen,
+        config_file=own_config or z.config_file))
+
+
+def _robot_id(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer or auto, got {text!r}") from None
 
 
 def _die_with_parent() -> None:
     """A process started by `fleet run` ends when its parent does: no orphans (Linux)."""
+    from fleet.node.children import die_with_parent
+
     parent = os.environ.get("FLEET_PARENT_PID")
-    if not parent or not sys.platform.startswith("linux"):
-        return
-    pr_set_pdeathsig = 1
-    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
-    if os.getppid() != int(parent):  # the parent died before prctl took effect
+    if parent and not die_with_parent(int(parent)):
         sys.exit(1)
 
 
@@ -135,6 +155,8 @@ def _print_result(out_dir: Path, summary: dict[str, Any] | None, figures: list[P
     saturations = summary.get("world", {}).get("saturations", {})
     if any(saturations.values()):
         print(f"saturated commands (world limit): {saturations}")
+    if any(summary.get("controller_errors", {}).values()):
+        print(f"controller errors (robot commanded a stop): {summary['controller_errors']}")
     print(f"run folder: {out_dir}")
     if figures:
         print(f"figures:    {figures[0].parent}/ ({', '.join(f.name for f in figures)})")
@@ -188,6 +210,12 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
     _die_with_parent()
     config, _ = _load(args)
+    if args.id == "auto":  # fleet.node.idclaim: the world hands out the id
+        from fleet.node.idclaim import claim_over, default_claim_key
+        key = args.claim_key or default_claim_key()
+        args.id = claim_over(robot_options(config.zenoh.world_endpoint, _session_options(
+            args, config)), args.run_id, key, args.startup_timeout)
+        logging.getLogger("fleet.robot").info("claim key %r: robot id %d", key, args.id)
     if not 1 <= args.id <= len(config.robots):
         raise ConfigError(args.config, "--id", f"the scenario has robots 1..{len(config.robots)}"
                                                 f", got {args.id}")
@@ -203,7 +231,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     run_dir = Path(args.run)
     if run_dir.suffix == ".mcap":
-        from fleet.mcap.record import report_from_mcap
+        from fleet.report import report_from_mcap
 
         run_dir, figures = report_from_mcap(run_dir)
         print(f"rebuilt from the recording alone: {run_dir}")
@@ -270,7 +298,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / f"compare-{Path(args.config).stem}"
     try:
         rows, paths = run_compare(args.config, args.controllers.split(","), Path(out),
-                                  overrides=_parse_set(args.set))
+                                  overrides=_parse_set(args.set),
+                                  worlds=args.worlds.split(",") if args.worlds else None)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -357,6 +386,18 @@ def _add_package_commands(sub: Any) -> None:
     p.set_defaults(func=cmd_init)
 
 
+def cmd_new_controller(args: argparse.Namespace) -> int:
+    from fleet.new_controller import write_skeleton
+
+    try:
+        folder = write_skeleton(args.name, Path(args.out) if args.out else None)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    print(f"wrote {folder}/ (pip install -e {folder}; then controller: {args.name})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fleet", description="Column formation control as a multi-process fleet over Zenoh")
@@ -384,7 +425,6 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("world", help="run the world process by hand")
     _scenario_args(p)
     _zenoh_args(p)
-    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
     p.add_argument("--out", default="runs/world", help="run folder")
     p.add_argument("--progress", action="store_true", help="JSON progress lines on stdout")
     p.add_argument("--startup-timeout", type=float, default=60.0,
@@ -397,7 +437,6 @@ def build_parser() -> argparse.ArgumentParser:
                                        "wheel frames to a python-can bus")
     _scenario_args(p)
     _zenoh_args(p)
-    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
     p.add_argument("--out", default="runs/gateway", help="run folder")
     p.add_argument("--readings", required=True,
                    help="CSV t,robot,l,psi,beta: the scripted reading source")
@@ -413,8 +452,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("robot", help="run one robot process by hand")
     _scenario_args(p)
     _zenoh_args(p)
-    p.add_argument("--id", type=int, required=True, help="robot id, 1 = the head")
-    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
+    p.add_argument("--id", type=_robot_id, required=True,
+                   help="robot id, 1 = the head; auto: claim the next free one from the world")
+    p.add_argument("--claim-key", help="with --id auto: who claims (default: the host name, "
+                                       "a container's id); the same key gets the same id")
     p.add_argument("--startup-timeout", type=float, default=60.0,
                    help="s to wait for the world (and the follower) to subscribe")
     p.set_defaults(func=cmd_robot)
@@ -424,7 +465,6 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(p)
     _zenoh_args(p)
     p.add_argument("--id", type=int, required=True, help="the robot whose frames to bridge")
-    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
     p.add_argument("--interface", default="socketcan",
                    help="python-can interface: socketcan, virtual, udp_multicast, ...")
     p.add_argument("--channel", default="can0", help="python-can channel, e.g. can0")
@@ -441,11 +481,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-config", metavar="FILE",
                    help="a Zenoh JSON5 config (authentication, access control, TLS)")
     p.add_argument("--ready", action="store_true", help="print a JSON line once listening")
+    p.add_argument("--no-multicast-scouting", action="store_true",
+                   help="zenohd's flag, taken so that one command runs either router: "
+                        "multicast scouting is always off here")
     p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("status", help="the live processes of a run and the world's view")
     p.add_argument("run", nargs="?", help="run folder of `fleet run` (has run.json)")
-    p.add_argument("--run-id", help="the run's id (default: from the run folder)")
+    add_run_id_argument(p, default=None, help="the run's id (default: from the run folder)")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="the world's or the router's endpoint (default: from the run folder)")
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config (credentials)")
@@ -453,22 +496,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_status)
 
-    from fleet import sweep
+    from fleet import sweep_runner
 
     p = sub.add_parser("sweep", help="a grid of runs over any config keys (faults, noise, "
                                      "...) x seeds, in parallel: a table and plots")
-    sweep.add_arguments(p)
-    p.set_defaults(func=sweep.run_from_args)
+    sweep_runner.add_arguments(p)
+    p.set_defaults(func=sweep_runner.run_from_args)
 
     p = sub.add_parser("compare", help="run one scenario with several controllers: a table "
                                        "and a figure side by side")
     p.add_argument("config", help="scenario YAML")
     p.add_argument("--controllers", default="paper,linear,l-psi",
-                   help="comma-separated: paper, sign, linear, l-psi")
+                   help="comma-separated controller names: paper, sign, linear, l-psi, "
+                        "paper-predictive, an installed plugin, or module:function")
+    p.add_argument("--worlds", help="comma-separated world kinds (kinematic, mujoco): one run "
+                                    "per world with the scenario's controller, instead")
     p.add_argument("--out", type=Path, help="folder (default runs/compare-<name>)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config key, for every run")
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("new-controller", help="write an installable controller package "
+                                              "skeleton (pyproject, factory, test)")
+    p.add_argument("name", help="the controller's name, e.g. my-controller")
+    p.add_argument("--out", help="folder to create (default ./<name>)")
+    p.set_defaults(func=cmd_new_controller)
 
     p = sub.add_parser("check", help="pre-flight check: Theorem 1 per pair, the head's "
                                      "trajectory, a predicted run; non-zero on a violation")
@@ -515,6 +567,9 @@ def main(argv: list[str] | None = None) -> int:
     except TimeoutError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 4
+    except ClaimRefused as exc:
+        print(f"error: id claim refused: {exc}", file=sys.stderr)
+        return EXIT_REFUSED
     except KeyboardInterrupt:
         return 130
 

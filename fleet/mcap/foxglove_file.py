@@ -26,17 +26,22 @@ import json
 import logging
 import math
 import os
-from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import yaml
-from mcap.records import Attachment, Channel, DataEnd, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
 from fleet.mcap import foxglove_view as view
-from fleet.mcap.record import record_run_folder
+from fleet.mcap.format import (
+    PAYLOAD_FIELD,
+    SOURCE_DELETE,
+    SOURCE_LIVELINESS,
+    SOURCE_PUT,
+    SOURCE_RUN,
+    raw_records,
+)
+from fleet.mcap.rebuild import record_run_folder
 from fleet.wire.contract import ROOT, MessageError, decode_can, decode_truth
 
 log = logging.getLogger("fleet.mcap.foxglove")
@@ -44,7 +49,7 @@ log = logging.getLogger("fleet.mcap.foxglove")
 SOURCE_FOXGLOVE = "foxglove"
 TIME_METADATA = "fleet.time"
 FOXGLOVE_METADATA = "fleet.foxglove"
-RAW_SOURCES = ("put", "delete", "liveliness")
+RAW_SOURCES = (SOURCE_PUT, SOURCE_DELETE, SOURCE_LIVELINESS)
 SIM_TIME = "simulated time, ns from the run's start (lockstep)"
 WALL_TIME = "wall clock, ns since the Unix epoch (realtime)"
 
@@ -55,16 +60,6 @@ def stable_topic(key: str) -> tuple[str, str | None]:
     if len(parts) == 3 and parts[0] == ROOT:
         return "/" + parts[2], parts[1]
     return key, None
-
-
-def _records(path: Path) -> Iterator[Any]:
-    """The data section's records in file order (the file is complete: the run folder was
-    just added to it)."""
-    with open(path, "rb") as f:
-        for record in StreamReader(f, validate_crcs=True).records:
-            if isinstance(record, DataEnd):
-                return
-            yield record
 
 
 def _sim_ns(data: bytes) -> int | None:
@@ -128,7 +123,7 @@ def finish_recording(run_dir: Path | str, mcap_path: Path | str) -> Path:
     """Add the run folder (`record_run_folder`), then rewrite the file for Foxglove."""
     run_dir, mcap_path = Path(run_dir), Path(mcap_path)
     record_run_folder(run_dir, mcap_path)
-    attachments = {r.name: r.data for r in _records(mcap_path) if isinstance(r, Attachment)}
+    attachments = {r.name: r.data for r in raw_records(mcap_path) if isinstance(r, Attachment)}
     lockstep = _clock(run_dir, attachments) == "lockstep"
     events = _events(run_dir, attachments)
     tmp = mcap_path.with_name(mcap_path.name + ".foxglove.tmp")
@@ -182,11 +177,11 @@ def _copy(path: Path, out: _Out, lockstep: bool, events: list[tuple[float, float
             if msg is not None:
                 out.view(msg, wall_ns if lockstep else sim)
 
-    for record in _records(path):
+    for record in raw_records(path):
         if isinstance(record, Schema):
             schemas[record.id] = record
         elif isinstance(record, Channel):
-            source = record.metadata.get("source", "put")
+            source = record.metadata.get("source", SOURCE_PUT)
             if source == SOURCE_FOXGLOVE:
                 continue  # made anew below from the raw messages
             schema = schemas.get(record.schema_id)
@@ -202,20 +197,20 @@ def _copy(path: Path, out: _Out, lockstep: bool, events: list[tuple[float, float
         elif isinstance(record, Message) and record.channel_id in channels:
             channel, new_id, source = channels[record.channel_id]
             wall = record.log_time
-            if source == "run":
+            if source == SOURCE_RUN:
                 sim = record.publish_time  # a row's t
             else:
-                sim_t = _sim_ns(record.data) if source == "put" else None
+                sim_t = _sim_ns(record.data) if source == SOURCE_PUT else None
                 if sim_t is not None:
                     sim_now = max(sim_now, sim_t)
                 sim = sim_t if sim_t is not None else sim_now
-            if source != "run":
+            if source != SOURCE_RUN:
                 flush_events(sim)
             if lockstep:
                 out.write(new_id, sim, record.data, wall)
             else:
                 out.write(new_id, wall, record.data, sim)
-            if source == "put":
+            if source == SOURCE_PUT:
                 for msg in _derived(channel.metadata.get("key", channel.topic), record.data,
                                     sim if lockstep else wall):
                     out.view(msg, wall if lockstep else sim)
@@ -239,7 +234,7 @@ def _derived(key: str, data: bytes, log_time_ns: int) -> list[view.ViewMessage]:
     else:
         return []
     try:
-        payload = base64.b64decode(json.loads(data).get("_msgpack", ""))
+        payload = base64.b64decode(json.loads(data).get(PAYLOAD_FIELD, ""))
         if kind == "truth":
             return view.view_truth(decode_truth(key, payload), log_time_ns)
         msg = decode_can(key, payload)

@@ -16,7 +16,6 @@ import contextlib
 import json
 import logging
 import queue
-import signal
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -26,8 +25,14 @@ import zenoh
 from foxglove.websocket import ChannelView, Client, ServerListener
 
 from fleet.mcap import foxglove_view as view
-from fleet.mcap.record import add_zenoh_arguments, session_options_from_args
-from fleet.node.session import SessionOptions, make_config
+from fleet.node.session import (
+    SessionOptions,
+    add_run_id_argument,
+    add_zenoh_arguments,
+    make_config,
+    options_from_args,
+)
+from fleet.node.stop import install_stop_handlers
 from fleet.wire.contract import ControlMsg, Keys, MessageError, decode_can, decode_control
 from fleet.wire.contract import decode_truth as decode_truth_msg
 
@@ -110,8 +115,7 @@ def main(run_id: str, options: SessionOptions, *, port: int = DEFAULT_PORT,
     keys = Keys(run_id)
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     if handle_signals:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda signum, _f: inbox.put(("stop", "", b"")))
+        install_stop_handlers(lambda name: inbox.put(("stop", name, b"")))
 
     def on_sample(sample: zenoh.Sample) -> None:
         inbox.put(("put", str(sample.key_expr), sample.payload.to_bytes()))
@@ -177,7 +181,7 @@ def port_number(text: str) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--run-id", required=True, help="the run's key prefix fleet/<run-id>")
+    add_run_id_argument(parser, required=True)
     parser.add_argument("--port", type=port_number, default=DEFAULT_PORT,
                         help=f"WebSocket port on {HOST} (default {DEFAULT_PORT}; 0: any free)")
     parser.add_argument("--duration", type=float, default=None,
@@ -196,7 +200,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             print(f"serving run {args.run_id} on {url} (Foxglove: Open connection > "
                   f"Foxglove WebSocket)", flush=True)
 
-    return main(args.run_id, session_options_from_args(args), port=args.port, ready=ready,
+    return main(args.run_id, options_from_args(args), port=args.port, ready=ready,
                 duration=args.duration)
 
 

@@ -13,13 +13,15 @@ import operator
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from fleet.faults import FaultPlan
-from robots.control import CONTROLLERS, Feasibility, theorem1_feasibility, wheel_constraint
+from fleet.scenario.world_spec import WorldSpec, WorldSpecError, read_world
+from robots.control import Feasibility, theorem1_feasibility, wheel_constraint
 from robots.trajectory import TRAJECTORY_KINDS, create_trajectory
 
 CLOCKS = ("lockstep", "realtime")
@@ -92,9 +94,20 @@ class NoiseSpec:
 
 @dataclass(frozen=True)
 class ControllerSpec:
+    """A follower's controller: a name the registry resolves (robots.registry; not checked
+    here), or kind python with entry 'module:function'; params go to its factory."""
+
     kind: str = "paper"
-    k1: float = 1.0
-    k2: float = 1.0
+    entry: str | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def k1(self) -> float:
+        return float(self.params.get("k1", 1.0))
+
+    @property
+    def k2(self) -> float:
+        return float(self.params.get("k2", 1.0))
 
 
 @dataclass(frozen=True)
@@ -174,6 +187,7 @@ class ScenarioConfig:
     faults: FaultPlan
     can: CanSpec
     raw: dict[str, Any] = field(repr=False)
+    world: WorldSpec = field(default_factory=WorldSpec)  # fleet/scenario/world_spec.py
 
     @property
     def n_ticks(self) -> int:
@@ -204,6 +218,7 @@ class ScenarioConfig:
                        "max_leader_age": self.safety.max_leader_age},
             "faults": copy.deepcopy(self.raw.get("faults") or {}),
             "can": dict(vars(self.can)),
+            "world": self.world.to_mapping(),
             "robots": [_robot_mapping(r) for r in self.robots],
         }
 
@@ -213,8 +228,9 @@ def _robot_mapping(robot: RobotSpec) -> dict[str, Any]:
     if robot.d is not None:
         out["d"] = robot.d
         out["noise"] = {"l": robot.noise.l, "psi": robot.noise.psi, "beta": robot.noise.beta}
-        out["controller"] = {"kind": robot.controller.kind, "k1": robot.controller.k1,
-                             "k2": robot.controller.k2}
+        c = robot.controller
+        out["controller"] = {"kind": c.kind, **({"entry": c.entry} if c.entry else {}),
+                             "params": copy.deepcopy(c.params)}
     if robot.trajectory is not None:
         out["trajectory"] = robot.trajectory
     if robot.wheels is not None:
@@ -282,22 +298,30 @@ class _Reader:
 ROBOT_KEYS = {"id", "pose", "a", "b", "wheels", "d", "noise", "controller", "trajectory", "can",
               "zenoh_config"}
 TOP_KEYS = {"name", "seed", "clock", "dt", "duration", "tick_timeout", "controller", "robots",
-            "zenoh", "allow_infeasible", "noise", "safety", "faults", "can"}
+            "zenoh", "allow_infeasible", "noise", "safety", "faults", "can", "world"}
 
 
 def _read_controller(rd: _Reader, value: Any, key: str, default: ControllerSpec) -> ControllerSpec:
     if value is None:
         return default
-    if isinstance(value, str):
-        value = {"kind": value}
+    if isinstance(value, str):  # a name, or the shorthand of kind python: 'module:function'
+        value = {"kind": "python", "entry": value} if ":" in value else {"kind": value}
     spec = rd.mapping(value, key)
-    rd.known(spec, key, {"kind", "k1", "k2"})
-    kind = rd.choice(spec.get("kind", default.kind), f"{key}.kind", CONTROLLERS)
-    return ControllerSpec(
-        kind,
-        rd.number(spec.get("k1", default.k1), f"{key}.k1", positive=True),
-        rd.number(spec.get("k2", default.k2), f"{key}.k2", positive=True),
-    )
+    rd.known(spec, key, {"kind", "entry", "params", "k1", "k2"})
+    kind = spec.get("kind", default.kind)
+    if not isinstance(kind, str) or not kind:
+        raise rd.fail(f"{key}.kind", f"must be a controller name, got {kind!r}")
+    entry = spec.get("entry")
+    if entry is not None and not isinstance(entry, str):
+        raise rd.fail(f"{key}.entry", f"must be 'module:function', got {entry!r}")
+    params = dict(rd.mapping(spec.get("params"), f"{key}.params"))
+    for legacy in ("k1", "k2"):  # the gains of linear and l-psi, before params existed
+        if legacy in spec:
+            params[legacy] = spec[legacy]
+    for gain in ("k1", "k2"):
+        if gain in params:
+            params[gain] = rd.number(params[gain], f"{key}.params.{gain}", positive=True)
+    return ControllerSpec(kind, entry, params)
 
 
 def _read_noise(rd: _Reader, value: Any, key: str, default: NoiseSpec) -> NoiseSpec:
@@ -384,7 +408,16 @@ def _read_constraint(rd: _Reader, spec: Mapping[str, Any], key: str) -> tuple[fl
 
 def _read_trajectory(rd: _Reader, value: Any, key: str) -> dict[str, Any]:
     spec = dict(rd.mapping(value if value is not None else {"kind": "paper"}, key))
-    kind = rd.choice(spec.get("kind", "paper"), f"{key}.kind", TRAJECTORY_KINDS)
+    kind = spec.get("kind", "paper")
+    if kind not in TRAJECTORY_KINDS:
+        # A plugin's: robots.registry builds it where the CLI loads the scenario.
+        plugins = sorted(ep.name for ep in entry_points(group="column_fleet.trajectories"))
+        if kind == "python" or kind in plugins:
+            return spec
+        raise rd.fail(f"{key}.kind", f"must be one of {', '.join(TRAJECTORY_KINDS)}, an entry "
+                                     f"point in column_fleet.trajectories "
+                                     f"({', '.join(plugins) or 'none installed'}) or python "
+                                     f"with entry: 'module:function', got {kind!r}")
     allowed = {"paper": {"kind"}, "constant": {"kind", "v", "w"},
                "sinusoid": {"kind", "v0", "a_v", "f_v", "phi_v", "w0", "a_w", "f_w", "phi_w"},
                "segments": {"kind", "segments"}}[kind]
@@ -558,7 +591,15 @@ def parse_config(raw: Any, source: str = "<config>", *,
         faults=_read_faults(rd, top.get("faults"), len(robots)),
         can=_read_can(rd, top.get("can"), robots),
         raw=copy.deepcopy(dict(top)),
+        world=_read_world(rd, top.get("world")),
     )
+
+
+def _read_world(rd: _Reader, value: Any) -> WorldSpec:
+    try:
+        return read_world(value)
+    except WorldSpecError as exc:
+        raise rd.fail(exc.key, exc.rule) from exc
 
 
 def load_config(path: str | Path, overrides: Mapping[str, Any] | None = None, *,

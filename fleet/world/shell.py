@@ -31,6 +31,7 @@ from typing import Any, TextIO
 import zenoh
 
 from fleet.faults import ProcessSchedule
+from fleet.node.idclaim import IdAllocator, serve_claims
 from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters
 from fleet.node.session import SessionOptions, make_config
@@ -43,6 +44,7 @@ from fleet.wire.contract import (
     ControlMsg,
     Keys,
     MessageError,
+    decode_controller_errors,
     decode_stats,
     encode_control,
     encode_truth,
@@ -87,7 +89,9 @@ class WorldNode:
         self.active: set[int] = set(self.robot_ids)  # robots in the lockstep barrier
         self.robot_stats: dict[int, dict[str, dict[str, int]]] = {}
         self.robot_errors: dict[int, str] = {}
-        self.lost: list[str] = []  # unscheduled robot deaths
+        self.controller_errors: dict[int, int] = {}  # ticks each robot's controller failed
+        self.lost: dict[int, str] = {}  # unscheduled robot deaths, until they rejoin
+        self.rejoined: list[dict[str, Any]] = []  # lost robots that came back
         self.ticks_done = self.first_tick = 0  # ticks_done counts from tick 0
         self.held = {r: Command(-1, -math.inf, 0.0, 0.0) for r in self.robot_ids}
         self.answers = Answers(keys, self.robot_ids, config.clock == "realtime", self.counters,
@@ -109,9 +113,16 @@ class WorldNode:
         elif kind in ("matched", "unmatched"):
             self._handle_liveliness(kind, key)
             (self.matched.add if kind == "matched" else self.matched.discard)(int(key))
+        elif kind == "claim":  # fleet.node.idclaim: who got which id, or why not
+            robot, refusal = json.loads(payload)
+            self.events.event(self.answers.tick * self.config.dt,
+                              "id_refused" if refusal else "id_claimed",
+                              f"robot:{robot}" if robot else "world", claim_key=key,
+                              **({"refusal": refusal} if refusal else {}))
         elif kind == "stats":
             try:
                 robot, links, last_error = decode_stats(key, payload)
+                self.controller_errors[robot] = decode_controller_errors(key, payload)
             except MessageError as exc:
                 log.warning("dropped invalid stats: %s", exc)
                 return
@@ -140,7 +151,7 @@ class WorldNode:
         self.events.event(t, "robot_killed" if scheduled else "robot_lost", f"robot:{robot}")
         if not scheduled:
             # The run goes on without it, as a real column would, and ends in error.
-            self.lost.append(f"robot {robot} left at t={t:.3f} s (tick {self.answers.tick})")
+            self.lost[robot] = f"robot {robot} left at t={t:.3f} s (tick {self.answers.tick})"
             log.error("robot %d lost at t=%.3f s: going on without it", robot, t)
 
     def _wait(self, until: Callable[[], bool], timeout: float) -> bool:
@@ -198,6 +209,9 @@ class WorldNode:
             control = enter(session.declare_publisher(self.keys.control()))
             self.truth = enter(session.declare_publisher(self.keys.truth()))
             enter(session.declare_queryable(self.keys.status(), self._on_status_query))
+            enter(serve_claims(session, self.keys, IdAllocator(self.robot_ids),
+                               lambda key, robot, refusal: self.inbox.put(
+                                   "claim", key, json.dumps([robot, refusal]).encode())))
             enter(session.liveliness().declare_token(self.keys.alive_world()))
             self.recorder = enter(RunRecorder(self.out_dir, self.config, append=self.resume))
             if self.resume:
@@ -227,7 +241,7 @@ class WorldNode:
                 outcome, error = "robot_lost", str(exc)
             finally:
                 if self.lost and outcome == "completed":
-                    outcome, error = "robot_lost", "; ".join(self.lost)
+                    outcome, error = "robot_lost", "; ".join(self.lost.values())
                 self.answers.running = False
                 sim_wall = time.monotonic() - t_sim
             reporting = everyone & self.alive  # those alive now answer at once
@@ -241,7 +255,9 @@ class WorldNode:
                 sim_wall=sim_wall, tick_walls=self.tick_walls, counters=self.counters,
                 sensors=sensors.links.values(), robot_stats=self.robot_stats,
                 robot_errors=self.robot_errors, stats=self.stats,
+                controller_errors=self.controller_errors,
                 sensor_faults=sensors.faults, backend=self.backend)
+            summary["robots_rejoined"] = self.rejoined
             self.recorder.write_summary(summary)
             return summary
 
@@ -259,7 +275,9 @@ class WorldNode:
                           tick=self.first_tick)
 
     def _process_faults_at(self, t: float, startup_timeout: float) -> None:
-        """Scheduled world kill and robot restarts that fall on this tick."""
+        """Scheduled world kill and robot restarts that fall on this tick; lost robots that
+        are back rejoin."""
+        self._readmit_returned(t)
         fault = None if self.resume else self.schedule.world_kill_at(t)
         if fault is not None:
             self.events.event(t, "world_killed", "world", downtime_s=fault.down_until - t)
@@ -281,6 +299,18 @@ class WorldNode:
                 raise RobotLost(f"robot {robot} did not come back by t={t:.3f} s")
             self.active.add(robot)
             self.events.event(t, "robot_restarted", f"robot:{robot}")
+
+    def _readmit_returned(self, t: float) -> None:
+        """A robot lost mid-run, alive and subscribed again (a container killed and started
+        again, its id claimed back), rejoins the barrier at this tick, as a restarted one."""
+        with self.lock:
+            back = sorted(r for r in self.lost if r in self.alive and r in self.matched)
+            self.active.update(back)
+        for robot in back:
+            left = self.lost.pop(robot)
+            self.rejoined.append({"robot": robot, "lost": left, "rejoined_t": round(t, 9)})
+            self.events.event(t, "robot_rejoined", f"robot:{robot}")
+            log.warning("robot %d rejoined at t=%.3f s", robot, t)
 
     def _run_clock(self, sensors: SensorSide, startup_timeout: float) -> None:
         dt, lockstep = self.config.dt, self.config.clock == "lockstep"

@@ -62,6 +62,7 @@ def build_summary(*, outcome: str, error: str | None, ticks_done: int, ticks_pla
                   tick_walls: list[float], counters: LinkCounters, sensors: Iterable[OutLink],
                   robot_stats: Mapping[int, dict[str, dict[str, int]]],
                   robot_errors: Mapping[int, str], stats: WorldStats,
+                  controller_errors: Mapping[int, int] | None = None,
                   sensor_faults: Mapping[int, SensorFaults | None],
                   backend: WorldBackend) -> dict[str, Any]:
     """summary.json: the outcome, the link counts of both sides, the world's counters."""
@@ -93,4 +94,6 @@ def build_summary(*, outcome: str, error: str | None, ticks_done: int, ticks_pla
             "wheels": _by_robot(backend.wheel_report()),
         },
         "robot_errors": {str(k): v for k, v in robot_errors.items() if v},
+        # Ticks each robot's controller failed on, and commanded a stop (robots/api.py).
+        "controller_errors": {str(k): v for k, v in sorted((controller_errors or {}).items())},
     }

@@ -24,7 +24,8 @@ import websockets
 from fleet_helpers import PAPER, read_rows, start_run, stop_processes
 from mcap.reader import make_reader
 
-from fleet.mcap.record import csvs_from_mcap, read_mcap
+from fleet.mcap.format import read_mcap
+from fleet.mcap.rebuild import csvs_from_mcap
 from fleet.node.session import free_loopback_port
 
 SUBPROTOCOL = "foxglove.sdk.v1"

@@ -4,9 +4,9 @@ It subscribes to the run's Zenoh traffic (``world/truth`` once per tick, the CAN
 the end of the run) and logs the same channels as a finished recording
 (`fleet.mcap.foxglove_view`) on foxglove-sdk's server, on 127.0.0.1. It is an observer
 only: nothing in the run waits for it. It converts a tick only while some client is
-subscribed (the first one is converted anyway, so that the channels are advertised), and
-when it falls behind it drops the oldest ticks rather than queue them: a slow viewer never
-holds the run back. Log times are simulated time (ns from the run's start).
+subscribed (the first tick is converted anyway: its channels exist before the server
+starts), and when it falls behind it drops ticks rather than queue them: a slow viewer
+never holds the run back. Log times are simulated time (ns from the run's start).
 """
 
 from __future__ import annotations
@@ -16,13 +16,14 @@ import contextlib
 import json
 import logging
 import queue
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterable
 
 import foxglove
 import zenoh
-from foxglove.websocket import ChannelView, Client, ServerListener
+from foxglove.websocket import ChannelView, Client, ServerListener, WebSocketServer
 
 from fleet.mcap import foxglove_view as view
 from fleet.node.session import (
@@ -42,7 +43,6 @@ DEFAULT_PORT = 8765
 EXIT_NO_SERVER = 1
 HOST = "127.0.0.1"  # loopback only: a viewer on another host connects through an SSH tunnel
 MAX_BACKLOG = 256  # queued Zenoh messages beyond which ticks are dropped, not converted
-TF_SEEN = {view.TF_TOPIC, view.SCENE_TOPIC}
 
 
 class _Subscribers(ServerListener):
@@ -69,17 +69,19 @@ class LiveChannels:
         self.channels: dict[str, foxglove.Channel] = {}
         self.logged = 0
 
-    def log(self, messages: Iterable[view.ViewMessage]) -> None:
+    def declare(self, messages: Iterable[view.ViewMessage]) -> None:
         for msg in messages:
-            channel = self.channels.get(msg.topic)
-            if channel is None:
+            if msg.topic not in self.channels:
                 s = msg.schema
-                channel = foxglove.Channel(
+                self.channels[msg.topic] = foxglove.Channel(
                     msg.topic, schema=foxglove.Schema(name=s.name, encoding=s.encoding,
                                                       data=s.data),
                     message_encoding=s.message_encoding, context=self.context)
-                self.channels[msg.topic] = channel
-            channel.log(msg.data, log_time=msg.log_time_ns)
+
+    def log(self, messages: list[view.ViewMessage]) -> None:
+        self.declare(messages)
+        for msg in messages:
+            self.channels[msg.topic].log(msg.data, log_time=msg.log_time_ns)
             self.logged += 1
 
     def close(self) -> None:
@@ -107,12 +109,34 @@ def convert(keys: Keys, key: str, payload: bytes) -> list[view.ViewMessage]:
                               int(round(msg_can.t * 1e9))))
 
 
+def _port_free(port: int) -> bool:
+    """Whether `port` can be bound on 127.0.0.1 now: the server binds it later (after the
+    first tick), so a taken port must fail here, before the run starts."""
+    if port == 0:
+        return True
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((HOST, port))
+        except OSError:
+            return False
+    return True
+
+
 def main(run_id: str, options: SessionOptions, *, port: int = DEFAULT_PORT,
          ready: Callable[[int], None] | None = None, handle_signals: bool = True,
          duration: float | None = None) -> int:
     """Serve run `run_id` on ws://127.0.0.1:`port` until SIGINT/SIGTERM or `duration` s;
-    `ready(port)` once the server listens and the subscriptions are declared."""
+    `ready(port)` once the subscriptions are declared.
+
+    The server starts with the first tick, once the channels of a tick exist: a client then
+    gets them all in its first advertisement. (A channel made while a client is connected
+    is advertised at once, and foxglove-sdk 0.30 can refuse a subscription that answers
+    that advertisement immediately: "unknown channel".)"""
     keys = Keys(run_id)
+    if not _port_free(port):
+        log.error("cannot serve on %s:%d: the port is taken", HOST, port)
+        return EXIT_NO_SERVER
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     if handle_signals:
         install_stop_handlers(lambda name: inbox.put(("stop", name, b"")))
@@ -122,22 +146,16 @@ def main(run_id: str, options: SessionOptions, *, port: int = DEFAULT_PORT,
 
     context = foxglove.Context()
     subscribers = _Subscribers()
-    try:
-        server = foxglove.start_server(name=f"fleet {run_id}", host=HOST, port=port,
-                                       context=context, server_listener=subscribers)
-    except RuntimeError as exc:  # foxglove-sdk's FoxgloveError: the port is taken
-        log.error("cannot serve on %s:%d: %s", HOST, port, exc)
-        return EXIT_NO_SERVER
     channels = LiveChannels(context)
+    server: WebSocketServer | None = None
     dropped = 0
     try:
         with zenoh.open(make_config(options)) as session, contextlib.ExitStack() as stack:
             for expr in (keys.truth(), keys.all_can_tx(), f"{keys.prefix}/robot/*/can/rx",
                          keys.control()):
                 stack.enter_context(session.declare_subscriber(expr, on_sample))
-            log.info("serving run %s on ws://%s:%d", run_id, HOST, server.port)
             if ready is not None:
-                ready(server.port)
+                ready(port)
             deadline = None if duration is None else time.monotonic() + duration
             while True:
                 timeout = 0.5 if deadline is None else max(0.0, deadline - time.monotonic())
@@ -149,19 +167,32 @@ def main(run_id: str, options: SessionOptions, *, port: int = DEFAULT_PORT,
                     continue
                 if kind == "stop":
                     break
-                if key == keys.truth() and TF_SEEN.issubset(channels.channels):
+                if key == keys.truth() and server is not None:
                     # The tick's channels are advertised: convert only what someone sees.
                     behind = inbox.qsize() > MAX_BACKLOG
                     dropped += behind
                     if behind or not subscribers.count:
                         continue
                 try:
-                    channels.log(convert(keys, key, payload))
+                    messages = convert(keys, key, payload)
                 except MessageError as exc:
                     log.warning("not shown: %s", exc)
+                    continue
+                if server is None and key == keys.truth():
+                    channels.declare([*messages, view.view_log("", 0)])
+                    try:
+                        server = foxglove.start_server(
+                            name=f"fleet {run_id}", host=HOST, port=port, context=context,
+                            server_listener=subscribers)
+                    except RuntimeError as exc:  # foxglove-sdk's FoxgloveError
+                        log.error("cannot serve on %s:%d: %s", HOST, port, exc)
+                        return EXIT_NO_SERVER
+                    log.info("serving run %s on ws://%s:%d", run_id, HOST, server.port)
+                channels.log(messages)
     finally:
         channels.close()
-        server.stop()
+        if server is not None:
+            server.stop()
     log.info("viewer: %d messages served, %d ticks dropped behind", channels.logged, dropped)
     return 0
 

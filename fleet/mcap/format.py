@@ -96,6 +96,10 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "fleet.Truth": _object({"schema": _INT, "tick": _INT, "t": _NUM,
                             "robots": {"type": "array"}, "errors": {"type": "array"},
                             "events": {"type": "array"}, PAYLOAD_FIELD: _B64}, "fleet.Truth"),
+    "fleet.Can": _object({"schema": _INT, "tick": _INT, "t": _NUM,
+                          "frames": {"type": "array", "items": {"type": "string",
+                                                                "contentEncoding": "base64"}},
+                          "sent": {"type": "array"}, PAYLOAD_FIELD: _B64}, "fleet.Can"),
     "fleet.Raw": _object({PAYLOAD_FIELD: _B64, "value": {},
                           "_error": {"type": "string"}}, "fleet.Raw"),
     "fleet.Liveliness": _object({"alive": {"type": "boolean"}, "key": {"type": "string"}},
@@ -115,6 +119,7 @@ _KINDS = (
     (re.compile(r"^world/control$"), "fleet.Control"),
     (re.compile(r"^robot/[^/]+/stats$"), "fleet.Stats"),
     (re.compile(r"^world/truth$"), "fleet.Truth"),
+    (re.compile(r"^robot/[^/]+/can/(tx|rx)$"), "fleet.Can"),
 )
 
 

@@ -21,12 +21,13 @@ from pathlib import Path
 
 import pytest
 import websockets
-from fleet_helpers import PAPER, read_rows, start_run, stop_processes
+from fleet_helpers import PAPER, PAPER_CAN, read_rows, start_run, stop_processes
 from mcap.reader import make_reader
 
 from fleet.mcap.format import read_mcap
 from fleet.mcap.rebuild import csvs_from_mcap
 from fleet.node.session import free_loopback_port
+from fleet.scenario.config import ScenarioConfig
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 DT = 0.01
@@ -244,3 +245,34 @@ def test_layout_names_topics_the_recording_has() -> None:
     text = json.dumps(layout)
     for topic in ("/tf", "/scene", "/ellipses", "/errors/1_2", "/events"):
         assert topic in text
+
+
+def test_mcap_decodes_the_can_frames_per_node(tmp_path: Path,
+                                             paper_can_config: ScenarioConfig) -> None:
+    """The CAN run's frames as signals per ODrive node: each follower's Set_Input_Vel is
+    the wheel speed of the command it sent (commands.csv), in rev/s as float32."""
+    out = tmp_path / "can"
+    proc = start_run(PAPER_CAN, out, "--duration", "1", "--record")
+    try:
+        proc.wait(timeout=120)
+    finally:
+        stop_processes([proc])
+    assert proc.returncode == 0
+    sent = {(round(float(r["t"]), 6), int(r["robot"])): (float(r["v"]), float(r["w"]))
+            for r in read_rows(out / "commands.csv")}
+    with open(out / "run.mcap", "rb") as f:
+        by_topic: dict[str, list[dict]] = {}
+        for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            if channel.topic.startswith("/can/"):
+                by_topic.setdefault(channel.topic, []).append(json.loads(message.data))
+    for spec in paper_can_config.robots[1:]:
+        wheels = spec.wheels
+        for node, sign in zip(spec.can_nodes, (-1, 1)):
+            assert f"/can/{node}/Heartbeat" in by_topic, sorted(by_topic)
+            frames = by_topic[f"/can/{node}/Set_Input_Vel"]
+            assert len(frames) == 100
+            for frame in frames:
+                v, w = sent[(round(frame["t"], 6), spec.id)]
+                rev_s = (v + sign * w * wheels.L / 2) / wheels.r / (2 * math.pi)
+                assert frame["robot"] == spec.id and frame["direction"] == "tx"
+                assert frame["Input_Vel"] == pytest.approx(rev_s, rel=1e-6, abs=1e-6)

@@ -30,12 +30,14 @@ MODES = ("off", "live, no client", "live + client")
 
 async def _client(port: int, stop: threading.Event, counts: dict[str, int]) -> None:
     import websockets
+    from websockets.typing import Subprotocol
 
     deadline = time.monotonic() + 60
     while True:
         try:
             ws = await websockets.connect(f"ws://127.0.0.1:{port}",
-                                          subprotocols=["foxglove.sdk.v1"], open_timeout=2)
+                                          subprotocols=[Subprotocol("foxglove.sdk.v1")],
+                                          open_timeout=2)
             break
         except (OSError, websockets.InvalidHandshake):
             if stop.is_set() or time.monotonic() > deadline:
@@ -68,7 +70,7 @@ def one_run(mode: str, duration: float, out: Path) -> dict[str, float]:
             "--out", str(out), "--quiet", "--no-figures"]
     if mode != "off":
         args += ["--live", str(port)]
-    stop, counts = threading.Event(), {}
+    stop, counts = threading.Event(), dict[str, int]()
     client = None
     if mode == "live + client":
         client = threading.Thread(target=lambda: asyncio.run(_client(port, stop, counts)))

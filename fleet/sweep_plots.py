@@ -87,8 +87,10 @@ def write_figures(spec: SweepSpec, stats: Sequence[PointStats], fig_dir: Path) -
     if len(spec.keys) == 3:  # one heatmap per value of the first key
         from fleet.sweep_facets import facet_heatmaps
 
-        paths += facet_heatmaps(spec, stats, fig_dir, lambda *a: _heatmap(*a, plt),
-                                format_value, _safe)
+        def heatmap(spec: SweepSpec, stats: Sequence[PointStats], path: Path) -> Path:
+            return _heatmap(spec, stats, path, plt)
+
+        paths += facet_heatmaps(spec, stats, fig_dir, heatmap, format_value, _safe)
     return paths
 
 

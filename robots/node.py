@@ -152,7 +152,7 @@ class RobotNode:
         if self.has_follower:  # first down the column: the follower waits on it
             self.lead_out.send(command, t, lambda due: encode_command(
                 CommandMsg(tick, t, due)))
-        if self.use_can:
+        if self.can is not None:
             self.cmd_out.send_all(self.can.wheel_frames(v, w, t), t, lambda due: encode_can(
                 CanMsg(tick, t, due, (v, w))))
         else:
@@ -217,7 +217,7 @@ class RobotNode:
             self._handle_sensor(key, payload)
         elif kind == "lead":
             self._handle_lead(key, payload)
-        elif kind == "can_rx":
+        elif kind == "can_rx" and self.can is not None:
             self.can.handle_rx(key, payload)
         elif kind in ("leader_joined", "leader_left"):
             log.info("robot %d: leader %d %s", self.id, self.leader, kind.split("_")[1])

@@ -134,7 +134,7 @@ def create_predictive_controller(spec: FollowerSpec) -> ControlLaw:
         state.update(reading_t=-math.inf, rate=0.0)
 
     law.reset = reset  # type: ignore[attr-defined]
-    return law
+    return law  # type: ignore[return-value]  # the time stamps are keyword-only extras
 
 
 def _seconds(value: object, name: str, *, zero_ok: bool) -> float:

@@ -61,8 +61,8 @@ class _Declaration(contextlib.AbstractContextManager["_Declaration"]):
         self._undeclare: Callable[[], None] | None = undeclare
 
     def undeclare(self) -> None:
-        if self._undeclare is not None:
-            self._undeclare, undo = None, self._undeclare
+        undo, self._undeclare = self._undeclare, None
+        if undo is not None:
             undo()
 
     def __exit__(self, *exc: object) -> None:
@@ -87,7 +87,7 @@ class LocalPublisher(_Declaration):
         # As Zenoh does, a listener declared while subscribers exist hears so at once.
         self.listeners.append(callback)
         if self.matching_status.matching:
-            self.bus._jobs.put(lambda: callback(LocalMatchingStatus(True)))
+            self.bus._post(callback, LocalMatchingStatus(True))
         return _Declaration(lambda: self.listeners.remove(callback))
 
 
@@ -132,7 +132,11 @@ class LocalBus:
         with self.lock:
             targets = [cb for pattern, cb in self.subscribers if key_matches(pattern, key)]
         for callback in targets:
-            self._jobs.put(lambda cb=callback: cb(sample))
+            self._post(callback, sample)
+
+    def _post(self, callback: Callable[[Any], None], arg: Any) -> None:
+        """Deliver `callback(arg)` on the dispatcher thread, after what is queued before it."""
+        self._jobs.put(lambda: callback(arg))
 
     def _has_subscriber(self, key: str) -> bool:
         with self.lock:
@@ -152,14 +156,14 @@ class LocalBus:
 
     def _matching_changed(self) -> None:
         with self.lock:
-            changed = []
+            changed: list[tuple[Callable[[Any], None], bool]] = []
             for pub in self.publishers:
                 now = self._has_subscriber(pub.key)
                 if now != pub.last_status:
                     pub.last_status = now
                     changed.extend((cb, now) for cb in pub.listeners)
         for callback, status in changed:
-            self._jobs.put(lambda cb=callback, s=status: cb(LocalMatchingStatus(s)))
+            self._post(callback, LocalMatchingStatus(status))
 
     def _drop_publisher(self, pub: LocalPublisher) -> None:
         with self.lock:
@@ -183,7 +187,7 @@ class LocalBus:
         with self.lock:
             targets = [cb for p, cb in self.token_subscribers if key_matches(p, key)]
         for callback in targets:
-            self._jobs.put(lambda cb=callback: cb(sample))
+            self._post(callback, sample)
 
     def subscribe_tokens(self, pattern: str, callback: Callable[[Any], None],
                          history: bool) -> _Declaration:
@@ -193,7 +197,7 @@ class LocalBus:
             present = [k for k in self.tokens if key_matches(pattern, k)] if history else []
         for key in present:
             sample = LocalSample(key, _Payload(b""), zenoh.SampleKind.PUT)
-            self._jobs.put(lambda s=sample: callback(s))
+            self._post(callback, sample)
 
         def undo() -> None:
             with self.lock:

@@ -106,7 +106,9 @@ class DecodedFrame:
 def load_database() -> Database:
     """The ODrive DBC, read as package data so it also works from an installed wheel/zip."""
     text = resources.files("fleet.wire").joinpath(DBC_RESOURCE).read_text(encoding="utf-8")
-    return cantools.database.load_string(text, database_format="dbc")
+    db = cantools.database.load_string(text, database_format="dbc")
+    assert isinstance(db, Database)  # a DBC loads as a CAN database, never a diagnostics one
+    return db
 
 
 def _message_for_cmd(cmd_id: int) -> DbcMessage | None:
@@ -283,6 +285,7 @@ def decode_frame(msg: can.Message) -> DecodedFrame:
     except (cantools.database.DecodeError, ValueError, KeyError) as exc:
         raise FrameError(REASON_BAD_PAYLOAD, f"{db_msg.name}: {exc}") from exc
     out: dict[str, float | int] = {}
+    assert isinstance(signals, dict)  # one frame decodes to one signal mapping
     for name, value in signals.items():
         if isinstance(value, float) and not math.isfinite(value):
             raise FrameError(REASON_NOT_FINITE, f"{db_msg.name}.{name} = {value!r}")

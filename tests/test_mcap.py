@@ -97,7 +97,7 @@ def decode(key: str, payload: bytes, keys: Keys) -> object:
     if rel == "world/control":
         return decode_control(key, payload)
     if rel.endswith("/stats"):
-        return decode_stats(key, payload)
+        return decode_stats(key, payload, keys.robot_of(key))
     if rel == "world/truth":
         return decode_truth(key, payload)
     assert rel.endswith(("/cmd", "/lead")), key

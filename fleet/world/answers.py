@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable, Set
+from typing import TYPE_CHECKING
 
 import zenoh
 
@@ -22,6 +23,9 @@ from fleet.wire.contract import (
     decode_command,
 )
 from fleet.world.summary import WorldStats
+
+if TYPE_CHECKING:
+    from fleet.world.guard import WorldGuard
 
 log = logging.getLogger("fleet.world")
 
@@ -42,6 +46,9 @@ class Answers:
         # The answers to the open tick (None between ticks).
         self.pending: dict[int, Answer] | None = None
         self.frames_in: dict[int, list[CanMsg]] = {}  # CAN envelopes for the next step
+        # Issue 15: the freshness rules, and the tick of the command each robot's would replace.
+        self.guard: WorldGuard | None = None
+        self.held_tick: Callable[[int], int] = lambda robot: -1
 
     def callback(self, kind: str) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
@@ -73,7 +80,7 @@ class Answers:
     def take_frames(self) -> dict[int, list[CanMsg]]:
         with self.lock:
             frames, self.frames_in = self.frames_in, {}
-            return frames
+            return dict(sorted(frames.items()))  # robot order: arrival order is not the run's
 
     def handle(self, kind: str, key: str, payload: bytes) -> None:
         """A robot's answer to a tick: (v, w) commands, or CAN frames for its drivers."""
@@ -84,12 +91,23 @@ class Answers:
             if robot not in self.robot_ids:
                 raise MessageError(key, "key", f"robot {robot} is not in this run")
             msg: Answer = (decode_can if kind == "can" else decode_command)(key, payload)
+            rule = None if self.guard is None else self.guard.answer_rule(
+                msg, self.tick, self.held_tick(robot))
+            if rule is not None:  # issue 15: tick and t against the world's clock
+                raise MessageError(key, "tick/t", rule)
         except MessageError as exc:
             self.counters.add(link_of(robot), "invalid")
             self.stats.last_error[robot] = str(exc)
-            log.warning("dropped invalid command: %s", exc)
+            if self.guard is None:
+                log.warning("dropped invalid command: %s", exc)
+            else:
+                self.guard.refused(f"invalid command {link_of(robot)}", exc)
             return
         link = link_of(robot)
+        if isinstance(msg, CanMsg) and msg.lifecycle:
+            # Outside the tick clock: the main thread serves it, even while no tick is open.
+            self.inbox.put("lifecycle", key, payload)
+            return
         self.counters.add(link, "received",
                           len(msg.frames if isinstance(msg, CanMsg) else msg.commands))
         self.stats.last_command_tick[robot] = msg.tick

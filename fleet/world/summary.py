@@ -38,13 +38,16 @@ def tick_percentiles(ends: list[float]) -> dict[str, float] | None:
 
 def status_snapshot(run_id: str, config: ScenarioConfig, tick: int, running: bool,
                     backend: WorldBackend, alive: Set[int], active: Set[int],
-                    stats: WorldStats, counters: LinkCounters) -> dict[str, Any]:
-    """What `fleet status` shows of a live world: the clock and each robot's view."""
+                    stats: WorldStats, counters: LinkCounters,
+                    robot_errors: Mapping[int, str] | None = None) -> dict[str, Any]:
+    """What `fleet status` shows of a live world: the clock and each robot's view (and the
+    error a robot reported itself, e.g. an axis out of closed loop)."""
     links = counters.as_dict()
     robots = {str(robot): {
         "alive": robot in alive, "in_barrier": robot in active,
         "last_command_tick": stats.last_command_tick.get(robot),
         "last_error": stats.last_error.get(robot, ""),
+        "robot_error": (robot_errors or {}).get(robot, ""),
         "links": {name: counts for name, counts in links.items()
                   if name.split("/")[1].split("->")[-1] == str(robot)}}
         for robot in backend.robot_ids}

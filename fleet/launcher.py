@@ -304,11 +304,13 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFla
     finally:
         bar.close()
         fleet.stop()
+    result = _close(out_dir, config, fleet, world, scheduled, abort)
     if recorder is not None:
+        # After the summary is final: the recording holds the run folder as it stays.
         from fleet.mcap.foxglove_file import finish_recording
 
         finish_recording(out_dir, out_dir / "run.mcap")
-    return _close(out_dir, config, fleet, world, scheduled, abort)
+    return result
 
 
 def _close(out_dir: Path, config: ScenarioConfig, fleet: Fleet, world: Child | None,

@@ -26,7 +26,7 @@ and values are YAML, so a value may be a whole mapping. The order of the overrid
 then ``duration``, then the grid point; the seed is passed as ``--seed``.
 
 Every (grid point, seed) is one ``fleet run BASE --out OUT/<run> --quiet --no-figures`` process
-(its output in ``OUT/<run>/fleet-run.log``). The sweep writes into OUT (default
+(its output in ``OUT/logs/<run>.log``). The sweep writes into OUT (default
 ``runs/sweep-<name>-<time>``):
 
 - ``results.csv``: one row per run, appended and flushed as each run finishes: ``run``, one

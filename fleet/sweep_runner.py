@@ -34,7 +34,7 @@ EXIT_OK, EXIT_FAILED_RUNS, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 1, 2, 130
 # `fleet run` stops its own children within its 3 s grace; beyond this it is stuck.
 STOP_GRACE_S = 10.0
 POLL_S = 0.5
-RUN_LOG = "fleet-run.log"
+RUN_LOGS = "logs"  # OUT/logs/<run>.log: beside the run folder, which `fleet run` claims empty
 
 
 def _command(spec: SweepSpec, job: Job, run_dir: Path) -> list[str]:
@@ -76,8 +76,8 @@ class _Runner:
         # summary.json cannot be mistaken for this run's.
         if run_dir.exists():
             shutil.rmtree(run_dir)
-        run_dir.mkdir(parents=True)
-        log_path = run_dir / RUN_LOG
+        log_path = self.out_dir / RUN_LOGS / f"{job.name}.log"
+        log_path.parent.mkdir(parents=True, exist_ok=True)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         start = time.monotonic()
         with open(log_path, "wb") as log:

@@ -17,6 +17,7 @@ from fleet_helpers import read_rows, run_fleet  # noqa: E402
 
 from fleet.scenario.config import ConfigError, parse_config  # noqa: E402
 from fleet.wire.can_codec import CMD_GET_ENCODER_ESTIMATES, decode_frame  # noqa: E402
+from robots.can_axis import AxisLifecycle  # noqa: E402
 from sim_world.backend import SimWorld  # noqa: E402
 from sim_world.kinematics import unicycle_step  # noqa: E402
 from sim_world.mujoco_world import MujocoWorld  # noqa: E402
@@ -106,6 +107,9 @@ def test_with_can_the_drivers_set_points_move_it_and_the_encoders_read_the_joint
     config = parse_config(scenario(can={"enabled": True}))
     world = MujocoWorld(config)
     drive1 = world.drives[1]
+    # The drives boot IDLE, as ODrive firmware does: the robot's start-up arms them first.
+    arming = AxisLifecycle(1, config.robot(1).can_nodes).startup_frames(0.0)
+    assert world.deliver_frames(1, arming, 0.0) == [None] * len(arming)
     for k in range(100):
         t = k * DT
         world.sense(k, t)

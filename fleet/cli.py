@@ -19,6 +19,7 @@ from fleet.node.session import (
     robot_options,
     world_options,
 )
+from fleet.scenario.catalog import CatalogError
 from fleet.scenario.config import ConfigError, ScenarioConfig, load_config
 from robots.registry import PluginError
 
@@ -128,7 +129,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
                        allow_infeasible=args.allow_infeasible,
                        show_progress=not args.quiet, router=args.router, record=args.record,
-                       force=args.force)
+                       force=args.force, live_port=args.live)
     try:
         _report_run(args, result)
     except KeyboardInterrupt:  # the run and its summary are done: its exit code stands
@@ -350,6 +351,62 @@ def cmd_check(args: argparse.Namespace) -> int:
     return code
 
 
+# --- the package and the viewer: `fleet examples`, `fleet init`, `fleet view` ----------------
+
+
+def cmd_examples(args: argparse.Namespace) -> int:
+    from fleet.scenario.catalog import examples_root, list_examples
+
+    examples = list_examples()
+    width = max((len(name) for name, _ in examples), default=0)
+    for name, description in examples:
+        print(f"{name:<{width}}  {description}")
+    print(f"(in {examples_root()}; run one with `fleet run NAME`, copy them with "
+          "`fleet init DIR`)")
+    return 0
+
+
+def cmd_init(args: argparse.Namespace) -> int:
+    from fleet.scenario.catalog import copy_examples
+
+    written = copy_examples(args.dir)
+    print(f"copied {len(written)} files to {args.dir}/ (try: fleet run "
+          f"{Path(args.dir) / 'paper.yaml'})")
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from fleet.mcap import live
+
+    _die_with_parent()
+    return live.run_from_args(args)
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("column-fleet")
+    except PackageNotFoundError:  # run from a checkout that was never installed
+        return "unknown (not installed)"
+
+
+def _add_package_commands(sub: Any) -> None:
+    from fleet.mcap import live
+
+    p = sub.add_parser("view", help="serve a running run live to Foxglove (WebSocket, "
+                                    "127.0.0.1), from its Zenoh traffic")
+    live.add_arguments(p)
+    p.set_defaults(func=cmd_view)
+
+    p = sub.add_parser("examples", help="list the example scenarios shipped with fleet")
+    p.set_defaults(func=cmd_examples)
+
+    p = sub.add_parser("init", help="copy the example scenarios into a folder, to edit")
+    p.add_argument("dir", type=Path, help="the folder to copy them into (made if absent)")
+    p.set_defaults(func=cmd_init)
+
+
 def cmd_new_controller(args: argparse.Namespace) -> int:
     from fleet.new_controller import write_skeleton
 
@@ -366,6 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fleet", description="Column formation control as a multi-process fleet over Zenoh")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--version", action="version", version=f"fleet {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("run", help="run a scenario: the world and every robot as processes")
@@ -381,6 +439,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--animate", action="store_true", help="also write figures/column.gif")
     p.add_argument("--record", action="store_true",
                    help="record every message to run.mcap (with the run folder's tables)")
+    from fleet.mcap.live import DEFAULT_PORT, port_number
+
+    p.add_argument("--live", nargs="?", const=DEFAULT_PORT, type=port_number, metavar="PORT",
+                   help=f"serve the run live to Foxglove on ws://127.0.0.1:PORT "
+                        f"(default {DEFAULT_PORT})")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("world", help="run the world process by hand")
@@ -505,17 +568,25 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write figures/column.gif: the column and each command in its "
                         "ellipse")
     p.set_defaults(func=cmd_report)
+    _add_package_commands(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
+        if isinstance(getattr(args, "config", None), str):  # `fleet run paper`: a shipped one
+            from fleet.scenario.catalog import resolve_scenario
+
+            args.config = resolve_scenario(args.config)
         logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                             format="%(asctime)s %(name)s %(levelname)s %(message)s")
         return args.func(args)
     except ConfigError as exc:
         print(f"config error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    except CatalogError as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     except TimeoutError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -187,7 +187,8 @@ class _StopFlag:
 def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
               overrides: Mapping[str, Any], allow_infeasible: bool, show_progress: bool = True,
               extra_world_args: Sequence[str] = (), extra_robot_args: Sequence[str] = (),
-              router: bool = False, record: bool = False, force: bool = False) -> RunResult:
+              router: bool = False, record: bool = False, force: bool = False,
+              live_port: int | None = None) -> RunResult:
     """Run one scenario as a fleet of processes; returns when every process is gone.
     Raises ConfigError (before any process starts) if `out_dir` cannot be this run's."""
     stop = _StopFlag()  # first of all: from here on a Ctrl+C ends in a summary
@@ -197,7 +198,7 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
         return _run(config, config_path, out_dir, stop, overrides=overrides,
                     allow_infeasible=allow_infeasible, show_progress=show_progress,
                     extra_world_args=extra_world_args, extra_robot_args=extra_robot_args,
-                    router=router, record=record)
+                    router=router, record=record, live_port=live_port)
     finally:
         stop.restore()
 
@@ -205,7 +206,7 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
 def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFlag, *,
          overrides: Mapping[str, Any], allow_infeasible: bool, show_progress: bool,
          extra_world_args: Sequence[str], extra_robot_args: Sequence[str], router: bool,
-         record: bool) -> RunResult:
+         record: bool, live_port: int | None = None) -> RunResult:
     from tqdm import tqdm
 
     run_id = new_run_id(config.name)
@@ -271,6 +272,14 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFla
             recorder = _start_recorder(fleet, run_id, out_dir / "run.mcap",
                                        world_net if through_router else ["--connect", endpoint],
                                        watch)
+        if live_port is not None:  # `--live`: a Foxglove server, started like the recorder
+            from fleet.mcap.live import viewer_args
+
+            _start_and_wait_ready(fleet, "viewer", viewer_args(
+                run_id, live_port, world_net if through_router else ["--connect", endpoint]),
+                watch)
+            print(f"live: ws://127.0.0.1:{live_port} (Foxglove: Open connection)"
+                  if live_port else "live: see logs/viewer.log for the port", file=sys.stderr)
         for robot in config.robots:
             start_robot(robot.id)
         while True:
@@ -285,7 +294,7 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFla
             break
         deadline = time.monotonic() + ROBOT_EXIT_GRACE_S
         for child in fleet.running():
-            if child.name in ("router", "recorder"):
+            if child.name in ("router", "recorder", "viewer"):
                 continue  # they serve until told to stop
             while child.process.poll() is None and time.monotonic() < deadline:
                 stop.check()
@@ -295,11 +304,13 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFla
     finally:
         bar.close()
         fleet.stop()
+    result = _close(out_dir, config, fleet, world, scheduled, abort)
     if recorder is not None:
-        from fleet.mcap.rebuild import record_run_folder
+        # After the summary is final: the recording holds the run folder as it stays.
+        from fleet.mcap.foxglove_file import finish_recording
 
-        record_run_folder(out_dir, out_dir / "run.mcap")
-    return _close(out_dir, config, fleet, world, scheduled, abort)
+        finish_recording(out_dir, out_dir / "run.mcap")
+    return result
 
 
 def _close(out_dir: Path, config: ScenarioConfig, fleet: Fleet, world: Child | None,

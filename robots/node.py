@@ -158,7 +158,7 @@ class RobotNode:
         # One put for the world and the follower; each applies its own link's faults.
         if self.has_follower:
             self.counters.add(self.lead_name, "sent")
-        if self.use_can:
+        if self.can is not None:
             self.cmd_out.send_all(self.can.wheel_frames(v, w, t), t, lambda due: encode_can(
                 CanMsg(tick, t, due, (v, w))))
         else:
@@ -223,7 +223,7 @@ class RobotNode:
             self._handle_sensor(key, payload)
         elif kind == "lead":
             self._handle_lead(key, payload)
-        elif kind == "can_rx":
+        elif kind == "can_rx" and self.can is not None:
             self.can.handle_rx(key, payload)
         elif kind in ("leader_joined", "leader_left"):
             log.info("robot %d: leader %d %s", self.id, self.leader, kind.split("_")[1])

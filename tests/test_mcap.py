@@ -21,7 +21,14 @@ from fleet.mcap.format import read_mcap
 from fleet.mcap.rebuild import csvs_from_mcap, record_run_folder
 from fleet.node.session import SessionOptions, free_loopback_port, make_config
 from fleet.report import report_from_mcap
-from fleet.wire.contract import Keys, decode_command, decode_control, decode_sensor, decode_stats
+from fleet.wire.contract import (
+    Keys,
+    decode_command,
+    decode_control,
+    decode_sensor,
+    decode_stats,
+    decode_truth,
+)
 
 RUN_ID = "mcaptest"
 ROBOTS = (1, 2, 3)
@@ -91,6 +98,8 @@ def decode(key: str, payload: bytes, keys: Keys) -> object:
         return decode_control(key, payload)
     if rel.endswith("/stats"):
         return decode_stats(key, payload, keys.robot_of(key))
+    if rel == "world/truth":
+        return decode_truth(key, payload)
     assert rel.endswith("/cmd"), key
     return decode_command(key, payload)
 
@@ -128,7 +137,8 @@ def test_recording_holds_every_message_of_the_run(recorded: tuple[Path, Path]) -
     for leader in ROBOTS[:-1]:  # one publication per tick: the follower hears the cmd
         assert summary["links"][f"lead/{leader}->{leader + 1}"]["sent"] == ticks
     assert counts[keys.control()] == 1
-    assert len(counts) == 3 * 3 + 1
+    assert counts[keys.truth()] == ticks  # the world's ground truth, once per tick
+    assert len(counts) == 3 * 3 + 1 + 1
     assert by_topic[keys.sensor(1)] == ticks  # the library sees the same channels
     liveliness = [m for m in read_mcap(recording, sources=("liveliness",))]
     assert {m.topic for m in liveliness} >= {keys.alive_world(), keys.alive_robot(1)}

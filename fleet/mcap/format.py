@@ -93,6 +93,13 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "fleet.Stats": _object({"schema": _INT, "robot": _INT, "links": {"type": "object"},
                             "last_error": {"type": "string"}, PAYLOAD_FIELD: _B64},
                            "fleet.Stats"),
+    "fleet.Truth": _object({"schema": _INT, "tick": _INT, "t": _NUM,
+                            "robots": {"type": "array"}, "errors": {"type": "array"},
+                            "events": {"type": "array"}, PAYLOAD_FIELD: _B64}, "fleet.Truth"),
+    "fleet.Can": _object({"schema": _INT, "tick": _INT, "t": _NUM,
+                          "frames": {"type": "array", "items": {"type": "string",
+                                                                "contentEncoding": "base64"}},
+                          "sent": {"type": "array"}, PAYLOAD_FIELD: _B64}, "fleet.Can"),
     "fleet.Raw": _object({PAYLOAD_FIELD: _B64, "value": {},
                           "_error": {"type": "string"}}, "fleet.Raw"),
     "fleet.Liveliness": _object({"alive": {"type": "boolean"}, "key": {"type": "string"}},
@@ -111,6 +118,8 @@ _KINDS = (
     (re.compile(r"^robot/[^/]+/(cmd|lead)$"), "fleet.Command"),
     (re.compile(r"^world/control$"), "fleet.Control"),
     (re.compile(r"^robot/[^/]+/stats$"), "fleet.Stats"),
+    (re.compile(r"^world/truth$"), "fleet.Truth"),
+    (re.compile(r"^robot/[^/]+/can/(tx|rx)$"), "fleet.Can"),
 )
 
 
@@ -319,7 +328,9 @@ def _decode_record(channel: Channel, message: Message) -> Record:
         payload = str(decoded.get(LINE_FIELD, "")).encode()
     else:
         payload = b""
-    return Record(source, channel.topic, message.log_time, message.publish_time, payload,
+    # A finished recording names channels by stable topics; the key is in the metadata.
+    topic = channel.metadata.get("key", channel.topic)
+    return Record(source, topic, message.log_time, message.publish_time, payload,
                    decoded)
 
 

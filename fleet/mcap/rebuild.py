@@ -66,7 +66,7 @@ def _copy_recording(path: Path, sink: McapSink, sim_to_wall: dict[int, int]) -> 
         elif isinstance(record, Metadata):
             if record.name != RUN_METADATA:
                 sink.writer.add_metadata(record.name, record.metadata)
-        elif isinstance(record, Record) and record.source != SOURCE_RUN:
+        elif isinstance(record, Record) and record.source not in (SOURCE_RUN, "foxglove"):
             data = dict(record.decoded)
             if record.source in ZENOH_SOURCES:
                 data[PAYLOAD_FIELD] = base64.b64encode(record.payload).decode("ascii")

@@ -47,7 +47,7 @@ def robot_hop_us(number: int = 5000) -> dict[str, Any]:
 
         k, t = 1234, 12.34
         sensor = c.encode_sensor(c.SensorMsg(k, t, (c.Reading(k, t, 1.0, 0.01, 0.02),), True))
-        lead = c.encode_command(c.CommandMsg(k, t, (c.Command(k, t, 0.3, 0.01),)))
+        lead = c.encode_command(c.CommandMsg(k, t, (c.Command(k, t, 0.3, 0.01),), (0.3, 0.01)))
         controller = create_controller("paper", 1.0, 4.0, 1.0, 1.0, 1.0)
 
         def fleet() -> None:
@@ -56,8 +56,7 @@ def robot_hop_us(number: int = 5000) -> dict[str, Any]:
             x, y = formation_errors(1.0, 0.01, 1.0)
             v, w = controller(x, y, 0.3, 0.02)
             command = c.Command(k, t, v, w)
-            c.encode_command(c.CommandMsg(k, t, (command,), (v, w)))
-            c.encode_command(c.CommandMsg(k, t, (command,)))
+            c.encode_command(c.CommandMsg(k, t, (command,), (v, w)))  # one put (issue 14)
 
         out["fleet_us"] = _per_call_us(fleet, number)
     except Exception as exc:

@@ -8,9 +8,11 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from fleet.node.idclaim import ClaimRefused
+from fleet.node.logs import LEVELS, level_from
+from fleet.node.logs import configure as configure_logging
 from fleet.node.session import (
     SessionOptions,
     add_run_id_argument,
@@ -34,8 +36,16 @@ def check_plugins(config: ScenarioConfig) -> None:
     except PluginError as exc:
         raise ConfigError(config.source, exc.key, exc.rule) from exc
 
-EXIT_CONFIG = 2
+# Exit codes, distinct and documented in README.md ("Exit codes"): scripts tell a usage
+# mistake from a broken scenario from a failed run from an interrupted one.
+EXIT_OK = 0
+EXIT_FAILED = 1  # the run failed (a process died, outcome not completed), a check violated
+EXIT_CONFIG = 2  # a bad scenario, path or value: one line naming the file and the key
+EXIT_WORLD = 3  # `fleet world` / `fleet gateway`: the run did not complete
+EXIT_UNREACHABLE = 4  # nobody answered in time (no world, no router, axes never armed)
 EXIT_REFUSED = 5  # --id auto: the world has no id left for this robot
+EXIT_USAGE = 64  # a bad flag or argument (sysexits' EX_USAGE)
+EXIT_INTERRUPTED = 130  # SIGINT/SIGTERM
 
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
@@ -122,9 +132,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     config, overrides = _load(args)
     result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
                        allow_infeasible=args.allow_infeasible,
-                       show_progress=not args.quiet, router=args.router, record=args.record,
-                       force=args.force, live_port=args.live)
+                       show_progress=not args.quiet and sys.stderr.isatty() and not args.json,
+                       router=args.router, record=args.record, force=args.force,
+                       live_port=args.live)
     try:
+        if args.json:  # the summary alone on stdout, for scripts
+            print(json.dumps(result.summary, indent=2))
+            return result.exit_code
         _report_run(args, result)
     except KeyboardInterrupt:  # the run and its summary are done: its exit code stands
         print("interrupted: figures not drawn", file=sys.stderr)
@@ -159,9 +173,12 @@ def _print_result(out_dir: Path, summary: dict[str, Any] | None, figures: list[P
     if summary.get("data_refused"):
         print(f"refused: {summary.get('refused')} {summary.get('invalid_messages')}")
     print(f"{'pair':>8} {'final E':>12} {'max E>20s':>12} {'max ellipse':>12} {'settle s':>9}")
+    late = (summary.get("ticks_planned") or 0) * summary.get("dt", 0.01) > 20.0
     for name, pair in summary.get("pairs", {}).items():
         settle = pair["settling_time_E_below_0.05"]
-        print(f"{name:>8} {pair['final_E']:12.3e} {pair['max_E_after_20s']:12.3e} "
+        # A run shorter than 20 s has no "after 20 s": n/a, not a misleading 0.
+        after = f"{pair['max_E_after_20s']:12.3e}" if late else f"{'n/a':>12}"
+        print(f"{name:>8} {pair['final_E']:12.3e} {after} "
               f"{pair['max_ellipse']:12.4f} {settle if settle is not None else '-':>9}")
     saturations = summary.get("world", {}).get("saturations", {})
     if any(saturations.values()):
@@ -318,8 +335,12 @@ def cmd_compare(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    print(format_table(rows))
-    print(f"table: {paths[0]}\nfigure: {paths[1]}")
+    if args.json:
+        print(json.dumps({"rows": rows, "table": str(paths[0]), "figure": str(paths[1])},
+                         indent=2, default=str))
+    else:
+        print(format_table(rows))
+        print(f"table: {paths[0]}\nfigure: {paths[1]}")
     return 0 if all("run" in r and r["outcome"] == "completed" for r in rows) else 1
 
 
@@ -341,7 +362,8 @@ def cmd_check(args: argparse.Namespace) -> int:
     from fleet.check import run_check
 
     code, text = run_check(args.config, _overrides(args))
-    print(text)
+    print(json.dumps({"ok": code == 0, "exit_code": code, "report": text}) if args.json
+          else text)
     return code
 
 
@@ -413,12 +435,37 @@ def cmd_new_controller(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its usage errors on their own exit code (EXIT_USAGE, not 2: 2 is a
+    broken scenario's)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _global_options(parser: argparse.ArgumentParser, *, top: bool) -> None:
+    """-v/-q/--log-level, accepted before or after the subcommand: a subcommand's copy does
+    not overwrite what was given before it (SUPPRESS as its default)."""
+    default: Any = None if top else argparse.SUPPRESS
+    parser.add_argument("-v", "--verbose", action="count", default=0 if top else default,
+                        help="debug logging (every process of a run)")
+    parser.add_argument("-q", "--quiet", action="count", default=0 if top else default,
+                        help="warnings only, no progress bar")
+    parser.add_argument("--log-level", choices=LEVELS, default=default,
+                        help="the log level of every process (overrides -v/-q)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="fleet", description="Column formation control as a multi-process fleet over Zenoh")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    _global_options(parser, top=True)
     parser.add_argument("--version", action="version", version=f"fleet {_version()}")
-    sub = parser.add_subparsers(dest="command", required=True)
+    import shtab
+
+    shtab.add_argument_to(parser, "--print-completion", help="print a shell completion script "
+                                                             "(bash, zsh, tcsh)")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("run", help="run a scenario: the world and every robot as processes")
     _scenario_args(p)
@@ -426,7 +473,8 @@ def build_parser() -> argparse.ArgumentParser:
                                             "refused if it holds files, unless --force")
     p.add_argument("--force", action="store_true",
                    help="clear the --out run folder of an earlier run first")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true",
+                   help="print the summary as JSON on stdout (no table, no progress bar)")
     p.add_argument("--no-figures", action="store_true", help="skip drawing the figures")
     p.add_argument("--router", action="store_true",
                    help="run a Zenoh router and every process as its client (no peer mesh)")
@@ -563,6 +611,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "ellipse")
     p.set_defaults(func=cmd_report)
     _add_package_commands(sub)
+    for name, command in sub.choices.items():
+        _global_options(command, top=False)
+        if name in ("check", "compare"):
+            command.add_argument("--json", action="store_true", help="print JSON on stdout")
     return parser
 
 
@@ -573,8 +625,9 @@ def main(argv: list[str] | None = None) -> int:
             from fleet.scenario.catalog import resolve_scenario
 
             args.config = resolve_scenario(args.config)
-        logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                            format="%(asctime)s %(name)s %(levelname)s %(message)s")
+        configure_logging(level_from(args.verbose, args.quiet, args.log_level),
+                          args.command if args.command not in ("robot",)
+                          else f"robot-{getattr(args, 'id', '?')}")
         return args.func(args)
     except ConfigError as exc:
         print(f"config error: {exc}", file=sys.stderr)
@@ -589,7 +642,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: id claim refused: {exc}", file=sys.stderr)
         return EXIT_REFUSED
     except KeyboardInterrupt:
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -220,7 +220,8 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, resume: bool = False,
                 print(f"{job.name}: config error: {error}", file=sys.stderr)
         # Made after the instant rows above, so that its rate and ETA are those of real runs.
         bar = tqdm(total=len(to_launch), unit="run", desc=f"sweep {spec.name}",
-                   file=sys.stderr, disable=not show_progress, dynamic_ncols=True)
+                   file=sys.stderr, disable=not (show_progress and sys.stderr.isatty()),
+                   dynamic_ncols=True)
         futures = {pool.submit(runner.run, job) for job in to_launch}
         # Each run is bounded by run_timeout plus its stop grace, so this deadline is slack.
         per_wave = spec.run_timeout + 2 * STOP_GRACE_S + 5.0
@@ -303,7 +304,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                                     "workers, else min(cores, 2))")
     parser.add_argument("--resume", action="store_true",
                         help="skip the runs already in the folder's results.csv")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run_from_args(args: argparse.Namespace) -> int:

@@ -293,7 +293,7 @@ class WorldNode:
                 self._wait(lambda: set(self.robot_stats) >= reporting, STATS_TIMEOUT_S)
             summary = build_summary(
                 outcome=outcome, error=error, ticks_done=self.ticks_done,
-                ticks_planned=self.config.n_ticks,
+                ticks_planned=self.config.n_ticks, dt=self.config.dt,
                 resumed_at=self.first_tick if self.resume else None, startup=startup,
                 sim_wall=sim_wall, tick_walls=self.tick_walls, counters=self.counters,
                 sensors=sensors.links.values(), robot_stats=self.robot_stats,

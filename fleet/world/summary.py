@@ -61,6 +61,7 @@ def _by_robot(table: Mapping[int, Any]) -> dict[str, Any]:
 
 
 def build_summary(*, outcome: str, error: str | None, ticks_done: int, ticks_planned: int,
+                  dt: float,
                   resumed_at: int | None, startup: float, sim_wall: float,
                   tick_walls: list[float], counters: LinkCounters, sensors: Iterable[OutLink],
                   robot_stats: Mapping[int, dict[str, dict[str, int]]],
@@ -80,6 +81,7 @@ def build_summary(*, outcome: str, error: str | None, ticks_done: int, ticks_pla
         "error": error,
         "ticks_completed": ticks_done,
         "ticks_planned": ticks_planned,
+        "dt": dt,
         "resumed_at_tick": resumed_at,
         "wall_time_s": {"startup": round(startup, 4), "simulation": round(sim_wall, 4)},
         "tick_wall_ms": tick_percentiles(tick_walls),

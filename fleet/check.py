@@ -22,13 +22,15 @@ from typing import Any
 
 import numpy as np
 
-from fleet.scenario.config import ScenarioConfig, load_config
+from fleet.preflight import WORLDS, known_controllers
+from fleet.scenario.config import ScenarioConfig, load_checked
 from robots.control import (
     EQUALITY_RTOL,
     Feasibility,
     create_controller,
     ellipse_value,
     formation_errors,
+    theorem1_feasibility,
 )
 from robots.trajectory import create_trajectory
 from sim_world.kinematics import relative_measurements, saturate_to_ellipse, unicycle_step
@@ -111,7 +113,10 @@ class CheckReport:
 
 def _check_pairs(config: ScenarioConfig) -> tuple[list[PairCheck], list[Violation]]:
     pairs, violations = [], []
-    for leader, follower, result in config.feasibility:
+    for leader_spec, follower_spec in zip(config.robots, config.robots[1:]):
+        leader, follower = leader_spec.id, follower_spec.id
+        result = theorem1_feasibility(leader_spec.a, follower_spec.a, follower_spec.b,
+                                      follower_spec.d)  # type: ignore[arg-type]
         pairs.append(PairCheck(leader, follower, config.robot(follower).controller.kind, result))
         if not result.feasible:
             violations.append(Violation(
@@ -310,6 +315,7 @@ def format_report(report: CheckReport) -> str:
 def run_check(path: str, overrides: dict[str, Any] | None = None) -> tuple[int, str]:
     """Load `path` (an infeasible pair is reported, not refused; any other broken value
     raises ConfigError), check it; returns (0 if no violation else 1, the report's text)."""
-    config = load_config(path, overrides, allow_infeasible=True)
+    config = load_checked(path, overrides, allow_infeasible=True,
+                          known_controllers=known_controllers(), known_worlds=WORLDS)
     report = check_scenario(config)
     return (0 if report.ok else 1), format_report(report)

@@ -13,22 +13,14 @@ from pathlib import Path
 from typing import Any
 
 from fleet.node.session import SessionOptions, robot_options, world_options
-from fleet.scenario.config import ConfigError, ScenarioConfig, load_config
+from fleet.scenario.config import ConfigError, ScenarioConfig, load_config, parse_set
 
 EXIT_CONFIG = 2
 
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
     """``--set key=value`` pairs; the value is read as YAML (numbers, lists, strings)."""
-    import yaml
-
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ConfigError("--set", item, "expected KEY=VALUE, e.g. robots[1].d=1.5")
-        out[key] = yaml.safe_load(value)
-    return out
+    return parse_set(items)
 
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:
@@ -59,15 +51,15 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     return overrides
 
 
-def _load(args: argparse.Namespace) -> tuple[ScenarioConfig, dict[str, Any]]:
+def _load(args: argparse.Namespace, *, resources: bool = False
+          ) -> tuple[ScenarioConfig, dict[str, Any]]:
+    from fleet.preflight import load_scenario
+
     overrides = _overrides(args)
-    config = load_config(args.config, overrides,
-                         allow_infeasible=True if args.allow_infeasible else None)
-    for leader, follower, result in config.feasibility:
-        if not result.feasible:
-            logging.getLogger("fleet").warning(
-                "pair %d->%d fails Theorem 1 (%s): running anyway (--allow-infeasible)",
-                leader, follower, result.reason)
+    config = load_scenario(args.config, overrides,
+                           allow_infeasible=True if args.allow_infeasible else None,
+                           resources=resources,
+                           force_resources=getattr(args, "force_resources", False))
     return config, overrides
 
 
@@ -98,7 +90,7 @@ def _die_with_parent() -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     from fleet.launcher import run_fleet
 
-    config, overrides = _load(args)
+    config, overrides = _load(args, resources=True)
     result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
                        allow_infeasible=args.allow_infeasible,
                        show_progress=not args.quiet, router=args.router, record=args.record)
@@ -313,6 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--animate", action="store_true", help="also write figures/column.gif")
     p.add_argument("--record", action="store_true",
                    help="record every message to run.mcap (with the run folder's tables)")
+    p.add_argument("--force-resources", action="store_true",
+                   help="start a fleet the resource pre-flight says is too big for this "
+                        "machine")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("world", help="run the world process by hand")

@@ -19,29 +19,39 @@ Randomness: every ``offer`` / ``apply`` makes the same sequence of generator cal
 the spec and whatever the outcome, so changing one probability, or switching a fault on,
 never shifts the draws behind another decision. Use `rng_for` to get one independent,
 reproducible stream per (run seed, link or robot).
+
+The specs (what a link or a sensor does, the process schedule) and their validation are the
+scenario's: `fleet.scenario.faultspec`. They are re-exported here for the runtime's callers.
 """
 
 from __future__ import annotations
 
-import difflib
-import fnmatch
 import heapq
 import math
-import re
 import zlib
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
+from fleet.scenario.faultspec import (
+    FaultPlan,
+    GilbertElliott,
+    LinkFaultSpec,
+    ProcessFault,
+    SensorFaultSpec,
+)
+
+__all__ = [
+    "QUANTITIES", "FaultPlan", "FaultyLink", "GilbertElliott", "LinkFaultSpec", "ProcessFault",
+    "SensorFaultSpec", "SensorFaults", "build_link", "build_sensor", "fault_event", "rng_for",
+]
 
 Window = tuple[float, float]
 Reading = tuple[float, float, float]
 
 # Order of the sensor quantities, matching the reading tuple (l, psi, beta).
 QUANTITIES = ("l", "psi", "beta")
-
-_ROBOT_TARGET = re.compile(r"robot:(\d+)")
 
 
 # --- time and randomness -----------------------------------------------------------------
@@ -76,239 +86,7 @@ def rng_for(seed: int, name: str) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed), crc])))
 
 
-# --- validation helpers ------------------------------------------------------------------
-
-
-def _join(path: str, key: str) -> str:
-    if not path:
-        return key
-    return f"{path}{key}" if key.startswith("[") else f"{path}.{key}"
-
-
-def _show(value: Any) -> str:
-    if isinstance(value, np.generic):
-        value = value.item()
-    return repr(value)
-
-
-def _fail(where: str, path: str, rule: str, value: Any) -> ValueError:
-    return ValueError(f"{where}: {path}: {rule}, got {_show(value)}")
-
-
-def _mapping(value: Any, where: str, path: str) -> Mapping[str, Any]:
-    if value is None:
-        return {}
-    if not isinstance(value, Mapping):
-        raise _fail(where, path or "<top>", "must be a mapping", value)
-    return value
-
-
-def _known(value: Mapping[str, Any], allowed: Sequence[str], where: str, path: str) -> None:
-    for key in value:
-        if key not in allowed:
-            close = difflib.get_close_matches(str(key), allowed, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ValueError(f"{where}: {_join(path, str(key))}: unknown key{hint}; "
-                             f"allowed keys: {', '.join(sorted(allowed))}")
-
-
-def _required(value: Mapping[str, Any], key: str, where: str, path: str) -> Any:
-    if key not in value:
-        raise ValueError(f"{where}: {_join(path, key)}: required key missing")
-    return value[key]
-
-
-def _number(value: Any, where: str, path: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise _fail(where, path, "must be a number", value)
-    return float(value)
-
-
-def _probability(value: Any, where: str, path: str) -> float:
-    x = _number(value, where, path)
-    if not 0.0 <= x <= 1.0:
-        raise _fail(where, path, "must be in [0, 1]", value)
-    return x
-
-
-def _duration(value: Any, where: str, path: str) -> float:
-    x = _number(value, where, path)
-    if not (math.isfinite(x) and x >= 0.0):
-        raise _fail(where, path, "must be a finite number >= 0 (seconds)", value)
-    return x
-
-
-def _finite(value: Any, where: str, path: str) -> float:
-    x = _number(value, where, path)
-    if not math.isfinite(x):
-        raise _fail(where, path, "must be finite", value)
-    return x
-
-
-def _is_list(value: Any) -> bool:
-    return isinstance(value, Sequence) and not isinstance(value, (str, bytes))
-
-
-def _windows(value: Any, where: str, path: str) -> tuple[Window, ...]:
-    if value is None:
-        return ()
-    if not _is_list(value):
-        raise _fail(where, path, "must be a list of [t_start, t_end] pairs", value)
-    out = []
-    for i, window in enumerate(value):
-        wpath = _join(path, f"[{i}]")
-        if not _is_list(window) or len(window) != 2:
-            raise _fail(where, wpath, "must be a [t_start, t_end] pair", window)
-        start = _duration(window[0], where, _join(wpath, "[0]"))
-        end = _number(window[1], where, _join(wpath, "[1]"))
-        if not end > start:
-            raise _fail(where, wpath, "t_end must be > t_start", list(window))
-        out.append((start, end))
-    return tuple(out)
-
-
-def _triple(value: Any, where: str, path: str, *, non_negative: bool) -> Reading:
-    """A per-quantity value: a mapping with any of l/psi/beta (missing = 0) or a 3-sequence."""
-    check = _duration if non_negative else _finite
-    if value is None:
-        return (0.0, 0.0, 0.0)
-    if isinstance(value, Mapping):
-        _known(value, QUANTITIES, where, path)
-        return tuple(check(value.get(q, 0.0), where, _join(path, q))  # type: ignore[return-value]
-                     for q in QUANTITIES)
-    if _is_list(value) and len(value) == 3:
-        return tuple(check(v, where, _join(path, q))  # type: ignore[return-value]
-                     for q, v in zip(QUANTITIES, value, strict=True))
-    raise _fail(where, path, "must be a mapping with keys l, psi, beta", value)
-
-
-def _field_values(obj: Any) -> dict[str, Any]:
-    return {f.name: getattr(obj, f.name) for f in fields(obj)}
-
-
-def _store(obj: Any, values: Mapping[str, Any]) -> None:
-    # Frozen dataclasses: __post_init__ writes the normalised values back through object.
-    for name, value in values.items():
-        object.__setattr__(obj, name, value)
-
-
 # --- link faults -------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class GilbertElliott:
-    """Two-state burst-loss chain, stepped once per offered message, starting in "good".
-
-    Each message is lost with the current state's loss probability; then the state moves.
-    With loss_good = 0 and loss_bad = 1 bursts are geometric with mean 1 / p_bad_to_good.
-    """
-
-    p_good_to_bad: float
-    p_bad_to_good: float
-    loss_good: float = 0.0
-    loss_bad: float = 1.0
-
-    KEYS = ("p_good_to_bad", "p_bad_to_good", "loss_good", "loss_bad")
-
-    def __post_init__(self) -> None:
-        _store(self, self._normalised(_field_values(self), type(self).__name__, ""))
-
-    @classmethod
-    def _normalised(cls, values: Mapping[str, Any], where: str, path: str) -> dict[str, float]:
-        return {key: _probability(values[key], where, _join(path, key)) for key in cls.KEYS}
-
-    @classmethod
-    def from_mapping(cls, mapping: Any, where: str, path: str = "burst") -> GilbertElliott:
-        raw = _mapping(mapping, where, path)
-        _known(raw, cls.KEYS, where, path)
-        values = {
-            "p_good_to_bad": _required(raw, "p_good_to_bad", where, path),
-            "p_bad_to_good": _required(raw, "p_bad_to_good", where, path),
-            "loss_good": raw.get("loss_good", 0.0),
-            "loss_bad": raw.get("loss_bad", 1.0),
-        }
-        return cls(**cls._normalised(values, where, path))
-
-    @property
-    def p_bad(self) -> float:
-        """Stationary probability of the bad state."""
-        total = self.p_good_to_bad + self.p_bad_to_good
-        return self.p_good_to_bad / total if total > 0 else 0.0
-
-    @property
-    def stationary_loss(self) -> float:
-        return self.p_bad * self.loss_bad + (1.0 - self.p_bad) * self.loss_good
-
-
-@dataclass(frozen=True)
-class LinkFaultSpec:
-    """What a link does to the messages offered to it. All-zero (the default) is transparent.
-
-    delay: fixed extra latency, s.
-    jitter: sigma (s) of a zero-mean Gaussian whose absolute value is added to the delay, i.e.
-        half-normal: mean 0.80 * jitter, std 0.60 * jitter, never negative, so no message is
-        ever due before it was sent. Jitter alone can reorder messages (as on a real network);
-        the `reordered` counter only counts `reorder` hold-backs.
-    loss: Bernoulli loss probability, independent of `burst` (both apply).
-    burst: optional Gilbert-Elliott burst loss.
-    duplicate: probability that a delivered message is delivered a second time; the copy gets
-        its own jitter and its own reorder draw.
-    reorder: probability that a copy is held back by an extra `reorder_delay` (s) so that
-        later messages overtake it.
-    partitions: windows [t_start, t_end) of send time in which every offered message is lost.
-        A message sent before a window is in flight and still arrives inside it.
-    """
-
-    delay: float = 0.0
-    jitter: float = 0.0
-    loss: float = 0.0
-    burst: GilbertElliott | None = None
-    duplicate: float = 0.0
-    reorder: float = 0.0
-    reorder_delay: float = 0.0
-    partitions: tuple[Window, ...] = ()
-
-    KEYS = ("delay", "jitter", "loss", "burst", "duplicate", "reorder", "reorder_delay",
-            "partitions")
-
-    def __post_init__(self) -> None:
-        _store(self, self._normalised(_field_values(self), type(self).__name__, ""))
-
-    @classmethod
-    def _normalised(cls, values: Mapping[str, Any], where: str, path: str) -> dict[str, Any]:
-        def at(key: str) -> str:
-            return _join(path, key)
-
-        burst = values.get("burst")
-        if burst is not None and not isinstance(burst, GilbertElliott):
-            burst = GilbertElliott.from_mapping(burst, where, at("burst"))
-        out = {
-            "delay": _duration(values.get("delay", 0.0), where, at("delay")),
-            "jitter": _duration(values.get("jitter", 0.0), where, at("jitter")),
-            "loss": _probability(values.get("loss", 0.0), where, at("loss")),
-            "burst": burst,
-            "duplicate": _probability(values.get("duplicate", 0.0), where, at("duplicate")),
-            "reorder": _probability(values.get("reorder", 0.0), where, at("reorder")),
-            "reorder_delay": _duration(values.get("reorder_delay", 0.0), where,
-                                       at("reorder_delay")),
-            "partitions": _windows(values.get("partitions"), where, at("partitions")),
-        }
-        # A hold-back of 0 s would count "reordered" messages that overtake nothing.
-        if out["reorder"] > 0.0 and out["reorder_delay"] <= 0.0:
-            raise _fail(where, at("reorder_delay"), "must be > 0 when reorder > 0",
-                        values.get("reorder_delay", 0.0))
-        return out
-
-    @classmethod
-    def from_mapping(cls, mapping: Any, where: str, path: str = "") -> LinkFaultSpec:
-        """Validate a config mapping; errors read "<where>: <path>.<key>: <rule>, got <value>"."""
-        raw = _mapping(mapping, where, path)
-        _known(raw, cls.KEYS, where, path)
-        return cls(**cls._normalised(raw, where, path))
-
-    @property
-    def is_transparent(self) -> bool:
-        return self == LinkFaultSpec()
 
 
 class FaultyLink:
@@ -425,49 +203,6 @@ class FaultyLink:
 # --- sensor faults -----------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class SensorFaultSpec:
-    """Faults of one robot's (l, psi, beta) sensor.
-
-    bias, noise_std: per quantity, stored as (l, psi, beta) tuples; in config a mapping such
-        as {"psi": 0.01} (missing quantities are 0). Noise is extra zero-mean Gaussian noise
-        on top of whatever the world already adds. Angles are not re-wrapped and l is not
-        clamped at 0: the fault model stays linear.
-    dropout: probability that a tick produces no reading.
-    outages: windows [t_start, t_end) with no reading.
-    frozen: windows in which the sensor repeats, exactly, the last reading it published
-        before the window (None if it never published one).
-    """
-
-    bias: Reading = (0.0, 0.0, 0.0)
-    noise_std: Reading = (0.0, 0.0, 0.0)
-    dropout: float = 0.0
-    outages: tuple[Window, ...] = ()
-    frozen: tuple[Window, ...] = ()
-
-    KEYS = ("bias", "noise_std", "dropout", "outages", "frozen")
-
-    def __post_init__(self) -> None:
-        _store(self, self._normalised(_field_values(self), type(self).__name__, ""))
-
-    @classmethod
-    def _normalised(cls, values: Mapping[str, Any], where: str, path: str) -> dict[str, Any]:
-        return {
-            "bias": _triple(values.get("bias"), where, _join(path, "bias"), non_negative=False),
-            "noise_std": _triple(values.get("noise_std"), where, _join(path, "noise_std"),
-                                 non_negative=True),
-            "dropout": _probability(values.get("dropout", 0.0), where, _join(path, "dropout")),
-            "outages": _windows(values.get("outages"), where, _join(path, "outages")),
-            "frozen": _windows(values.get("frozen"), where, _join(path, "frozen")),
-        }
-
-    @classmethod
-    def from_mapping(cls, mapping: Any, where: str, path: str = "") -> SensorFaultSpec:
-        raw = _mapping(mapping, where, path)
-        _known(raw, cls.KEYS, where, path)
-        return cls(**cls._normalised(raw, where, path))
-
-
 class SensorFaults:
     """Applies a `SensorFaultSpec` to one robot's readings, one call per tick.
 
@@ -534,160 +269,19 @@ class SensorFaults:
         }
 
 
-# --- process faults ----------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ProcessFault:
-    """Kill a process at `kill_at` (s) and, unless `restart_at` is None, start it again then.
-
-    target: "world" or "robot:<id>" with id >= 1 (normalised, so "robot:02" -> "robot:2").
-    Pure data; the launcher executes it.
-    """
-
-    target: str
-    kill_at: float
-    restart_at: float | None = None
-
-    KEYS = ("target", "kill_at", "restart_at")
-
-    def __post_init__(self) -> None:
-        _store(self, self._normalised(_field_values(self), type(self).__name__, ""))
-
-    @classmethod
-    def _normalised(cls, values: Mapping[str, Any], where: str, path: str) -> dict[str, Any]:
-        target = values["target"]
-        match = _ROBOT_TARGET.fullmatch(target) if isinstance(target, str) else None
-        if target != "world" and (match is None or int(match.group(1)) < 1):
-            raise _fail(where, _join(path, "target"),
-                        'must be "world" or "robot:<id>" with id >= 1', target)
-        if match is not None:
-            target = f"robot:{int(match.group(1))}"
-        kill_at = _duration(values["kill_at"], where, _join(path, "kill_at"))
-        restart_at = values.get("restart_at")
-        if restart_at is not None:
-            restart_at = _duration(restart_at, where, _join(path, "restart_at"))
-            if not restart_at > kill_at:
-                raise _fail(where, _join(path, "restart_at"),
-                            f"must be > kill_at ({kill_at})", restart_at)
-        return {"target": target, "kill_at": kill_at, "restart_at": restart_at}
-
-    @classmethod
-    def from_mapping(cls, mapping: Any, where: str, path: str = "") -> ProcessFault:
-        raw = _mapping(mapping, where, path)
-        _known(raw, cls.KEYS, where, path)
-        values = {"target": _required(raw, "target", where, path),
-                  "kill_at": _required(raw, "kill_at", where, path),
-                  "restart_at": raw.get("restart_at")}
-        return cls(**cls._normalised(values, where, path))
-
-    @property
-    def robot_id(self) -> int | None:
-        return None if self.target == "world" else int(self.target.split(":", 1)[1])
-
-    @property
-    def down_until(self) -> float:
-        return math.inf if self.restart_at is None else self.restart_at
-
-
 # --- the plan ----------------------------------------------------------------------------
 
 
-@dataclass
-class FaultPlan:
-    """Every fault of a run, as read from the config's ``faults`` section.
-
-    links: (fnmatch pattern, spec); sensors: (robot id or "*", spec); processes in config
-    order. For links and sensors the first matching entry wins, so put specific entries
-    before catch-alls. Patterns are case-sensitive and ``*`` also matches "/" and "->".
-    """
-
-    links: list[tuple[str, LinkFaultSpec]] = field(default_factory=list)
-    sensors: list[tuple[int | str, SensorFaultSpec]] = field(default_factory=list)
-    processes: list[ProcessFault] = field(default_factory=list)
-
-    KEYS = ("links", "sensors", "processes")
-
-    @classmethod
-    def from_mapping(cls, mapping: Any, where: str, path: str = "faults") -> FaultPlan:
-        """Parse ``{"links": [{"match": ..., <spec keys>}], "sensors": [{"robot": ...,
-        <spec keys>}], "processes": [{"target": ..., "kill_at": ..., "restart_at": ...}]}``.
-
-        A missing or empty section is an empty plan.
-        """
-        raw = _mapping(mapping, where, path)
-        _known(raw, cls.KEYS, where, path)
-        plan = cls()
-        for entry, epath in _entries(raw, "links", where, path):
-            pattern = _required(entry, "match", where, epath)
-            if not isinstance(pattern, str) or not pattern:
-                raise _fail(where, _join(epath, "match"), "must be a non-empty string",
-                            pattern)
-            spec = {k: v for k, v in entry.items() if k != "match"}
-            _known(spec, ("match", *LinkFaultSpec.KEYS), where, epath)
-            plan.links.append((pattern, LinkFaultSpec.from_mapping(spec, where, epath)))
-        for entry, epath in _entries(raw, "sensors", where, path):
-            robot = _required(entry, "robot", where, epath)
-            if robot != "*" and (type(robot) is not int or robot < 1):
-                raise _fail(where, _join(epath, "robot"), 'must be a robot id >= 1 or "*"',
-                            robot)
-            spec = {k: v for k, v in entry.items() if k != "robot"}
-            _known(spec, ("robot", *SensorFaultSpec.KEYS), where, epath)
-            plan.sensors.append((robot, SensorFaultSpec.from_mapping(spec, where, epath)))
-        for entry, epath in _entries(raw, "processes", where, path):
-            fault = ProcessFault.from_mapping(entry, where, epath)
-            for j, earlier in enumerate(plan.processes):
-                # Two downtimes of one process must not overlap: "kill a dead process" has no
-                # meaning the launcher could execute.
-                if (earlier.target == fault.target and fault.kill_at < earlier.down_until
-                        and earlier.kill_at < fault.down_until):
-                    raise _fail(where, _join(epath, "kill_at"),
-                                f"overlaps {_join(path, f'processes[{j}]')} ({earlier.target} "
-                                f"down from {earlier.kill_at} to {earlier.down_until})",
-                                fault.kill_at)
-            plan.processes.append(fault)
-        return plan
-
-    def spec_for(self, link_name: str) -> LinkFaultSpec | None:
-        """The spec of the first pattern matching `link_name`, or None (no faults)."""
-        for pattern, spec in self.links:
-            if fnmatch.fnmatchcase(link_name, pattern):
-                return spec
-        return None
-
-    def sensor_spec_for(self, robot: int) -> SensorFaultSpec | None:
-        """The spec of the first sensors entry for `robot` or "*", or None."""
-        for selector, spec in self.sensors:
-            if selector == "*" or selector == robot:
-                return spec
-        return None
-
-    def build_link(self, link_name: str, seed: int) -> FaultyLink | None:
-        """A `FaultyLink` on stream rng_for(seed, link_name), or None if no pattern matches."""
-        spec = self.spec_for(link_name)
-        return None if spec is None else FaultyLink(spec, rng_for(seed, link_name), link_name)
-
-    def build_sensor(self, robot: int, seed: int) -> SensorFaults | None:
-        """`SensorFaults` on stream rng_for(seed, "sensor-faults/<robot>"), or None."""
-        spec = self.sensor_spec_for(robot)
-        return None if spec is None else SensorFaults(spec, rng_for(seed, f"sensor-faults/{robot}"))
+def build_link(plan: FaultPlan, link_name: str, seed: int) -> FaultyLink | None:
+    """A `FaultyLink` on stream rng_for(seed, link_name), or None if no pattern matches."""
+    spec = plan.spec_for(link_name)
+    return None if spec is None else FaultyLink(spec, rng_for(seed, link_name), link_name)
 
 
-def _entries(raw: Mapping[str, Any], key: str, where: str,
-             path: str) -> list[tuple[Mapping[str, Any], str]]:
-    value = raw.get(key)
-    kpath = _join(path, key)
-    if value is None:
-        return []
-    if not _is_list(value):
-        raise _fail(where, kpath, "must be a list", value)
-    out = []
-    for i, entry in enumerate(value):
-        epath = _join(kpath, f"[{i}]")
-        if not isinstance(entry, Mapping):
-            raise _fail(where, epath, "must be a mapping", entry)
-        out.append((entry, epath))
-    return out
+def build_sensor(plan: FaultPlan, robot: int, seed: int) -> SensorFaults | None:
+    """`SensorFaults` on stream rng_for(seed, "sensor-faults/<robot>"), or None."""
+    spec = plan.sensor_spec_for(robot)
+    return None if spec is None else SensorFaults(spec, rng_for(seed, f"sensor-faults/{robot}"))
 
 
 # --- events ------------------------------------------------------------------------------

@@ -28,6 +28,7 @@ from collections.abc import Callable
 
 import zenoh
 
+from fleet.faults import build_link
 from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters, OutLink
 from fleet.node.session import SessionOptions, make_config
@@ -351,14 +352,14 @@ class RobotNode:
             enter(cmd_pub.declare_matching_listener(inbox.matching("cmd")))
             name = can_tx_link(self.id) if self.use_can else command_link(self.id)
             self.cmd_out = OutLink(name, cmd_pub, self.counters,
-                                   self.config.faults.build_link(name, seed))
+                                   build_link(self.config.faults, name, seed))
             if self.has_follower:
                 wanted.add("lead")
                 lead_pub = enter(session.declare_publisher(keys.lead(self.id)))
                 enter(lead_pub.declare_matching_listener(inbox.matching("lead")))
                 name = lead_link(self.id, self.id + 1)
                 self.lead_out = OutLink(name, lead_pub, self.counters,
-                                        self.config.faults.build_link(name, seed))
+                                        build_link(self.config.faults, name, seed))
             # A match alone proves little (a recorder's `**` matches every key); a process
             # declares its token after its subscriptions, so its token proves them.
             enter(session.liveliness().declare_subscriber(

@@ -12,6 +12,7 @@ import pytest
 import yaml
 
 from fleet.check import check_scenario, format_report, run_check
+from fleet.preflight import load_scenario
 from fleet.scenario.config import ConfigError, load_config
 
 PAPER = Path(__file__).resolve().parent.parent / "configs" / "paper.yaml"
@@ -55,7 +56,7 @@ def test_paper_scenario_passes_and_predicts_the_distributed_run() -> None:
 def test_a_slow_robot_3_fails_theorem_1_naming_pair_2_3_and_its_margin(tmp_path: Path) -> None:
     path = write_variant(tmp_path, lambda r: r["robots"][2].update(a=1.0))
     with pytest.raises(ConfigError, match="fails Theorem 1"):
-        load_config(path)  # the run refuses it; the check must report it instead
+        load_scenario(path)  # the run refuses it; the check must report it instead
     code, text = run_check(str(path))
     assert code == 1
     assert "FAIL" in text and "pair 2->3" in text

@@ -8,7 +8,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from fleet.scenario.config import ConfigError, load_config, parse_number
+from fleet.preflight import load_scenario
+from fleet.scenario.config import ConfigError, load_config, parse_config, parse_number
+from fleet.scenario.expr import ExpressionError, evaluate
 
 PAPER = Path(__file__).resolve().parent.parent / "configs" / "paper.yaml"
 
@@ -31,7 +33,9 @@ def test_paper_config_is_section_v() -> None:
         assert robot.a ** 2 == pytest.approx(2.0) and robot.b ** 2 == pytest.approx(32.0)
     assert [r.d for r in config.robots] == [None, 1.0, 1.0]
     assert all(r.noise.l == r.noise.psi == r.noise.beta == 0.0 for r in config.robots)
-    assert all(f.feasible for _, _, f in config.feasibility)
+    assert config.feasibility == ()  # Theorem 1 is the loading step's, not the parser's
+    assert all(f.feasible for _, _, f in load_scenario(PAPER).feasibility)
+    assert config.world.kind == "kinematic" and config.robots[1].controller.kind == "paper"
 
 
 @pytest.mark.parametrize(("edit", "key", "rule"), [
@@ -46,14 +50,32 @@ def test_paper_config_is_section_v() -> None:
     (lambda r: r["robots"][0].update(pose=[0, 0]), "robots[0].pose", "[x, y, theta]"),
     (lambda r: r["robots"][0].update(trajectory={"kind": "zigzag"}),
      "robots[0].trajectory.kind", "must be one of"),
-    (lambda r: r["robots"][1].update(a="sqrt(two)"), "robots[1].a", "cannot read"),
+    (lambda r: r["robots"][1].update(a="sqrt(two)"), "robots[1].a", "unknown name 'two'"),
+    (lambda r: r["robots"][1].update(controller={"kind": "papr"}), "robots[1].controller.kind",
+     "did you mean 'paper'?"),
+    (lambda r: r.update(controller="lnear"), "controller.kind", "did you mean 'linear'?"),
+    (lambda r: r.update(world={"kind": "mujoco"}), "world.kind", "unknown world"),
+    (lambda r: r.update(wrold={"kind": "kinematic"}), "wrold", "did you mean 'world'?"),
+    (lambda r: r["robots"][1].update(controller={"kind": "python"}),
+     "robots[1].controller.entry", "required key missing"),
+    (lambda r: r["robots"][1].update(controller={"kind": "python", "entry": "no colon"}),
+     "robots[1].controller.entry", "module:function"),
+    (lambda r: r.update(zenoh={"world_endpoint": "tcp/127.0.0.1:99999"}),
+     "zenoh.world_endpoint", "port must be 1-65535"),
+    (lambda r: r.update(zenoh={"connect": ["tcp/127.0.0.1:7447", "tcp/localhost"]}),
+     "zenoh.connect[1]", "<host>:<port>"),
+    (lambda r: r.update(zenoh={"config_file": "absent.json5"}), "zenoh.config_file",
+     "no such file"),
+    (lambda r: r["robots"][1].update(zenoh_config="absent.json5"), "robots[1].zenoh_config",
+     "no such file"),
 ])
 def test_broken_values_name_the_file_and_the_key(tmp_path: Path, edit, key: str,
                                                  rule: str) -> None:
     path = write_variant(tmp_path, edit)
     with pytest.raises(ConfigError) as info:
-        load_config(path)
-    assert info.value.key == key
+        load_scenario(path)  # the loading step `fleet run` calls
+    assert info.value.key == key, str(info.value)
+    assert "\n" not in str(info.value)
     assert str(path) in str(info.value)
     for word in rule.split():
         assert word in str(info.value)
@@ -63,8 +85,9 @@ def test_an_infeasible_pair_names_the_pair_and_margin_and_runs_only_with_the_ove
         tmp_path: Path) -> None:
     path = write_variant(tmp_path, lambda r: r["robots"][2].update(a=1.0))
     with pytest.raises(ConfigError, match=r"pair 2->3 fails Theorem 1.*margin -0.414"):
-        load_config(path)
-    config = load_config(path, allow_infeasible=True)
+        load_scenario(path)
+    assert load_config(path).robots[2].a == 1.0  # parsing alone does not know the theorem
+    config = load_scenario(path, allow_infeasible=True)
     assert not config.feasibility[1][2].feasible
 
 
@@ -95,3 +118,60 @@ def test_unreadable_and_invalid_yaml(tmp_path: Path) -> None:
     bad.write_text("robots: [\n")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_config(bad)
+
+
+@pytest.mark.parametrize(("text", "reason"), [
+    ("(-1)**0.5", "not a real number"),
+    ("10**10**10", "overflows"),
+    ("1/0", "division by zero"),
+    ("sqrt(-1)", "math domain"),
+    ("exp(1000)", "overflows"),
+    ("foo", "unknown name 'foo'"),
+    ("__import__('os')", "unknown function '__import__'"),
+    ("-" * 100_000 + "1", "too long"),
+    ("+1" * 50_000, "too long"),
+    ("-" * 150 + "1", "nested too deeply"),
+    ("1" + "+1" * 60, "more than"),
+    ("sqrt(" * 30 + "2" + ")" * 30, "more than"),
+    ("1e999", "not finite"),
+    ("2 *", "not an expression"),
+    ("[1, 2]", "only numbers"),
+])
+def test_expressions_are_bounded_and_every_failure_says_why(text: str, reason: str) -> None:
+    with pytest.raises(ExpressionError, match=reason.replace("(", r"\(").replace("*", r"\*")):
+        evaluate(text)
+    with pytest.raises(ValueError):
+        parse_number(text)
+
+
+def test_expressions_the_paper_uses() -> None:
+    assert evaluate("pi/2") == pytest.approx(math.pi / 2)
+    assert evaluate("sqrt(32)") == pytest.approx(math.sqrt(32))
+    assert evaluate("-radians(90)") == pytest.approx(-math.pi / 2)
+
+
+def test_controller_params_and_the_legacy_gains() -> None:
+    config = load_config(PAPER, {"controller": {"kind": "linear", "k1": 2.0},
+                                 "robots[2].controller": {"params": {"k2": 3, "extra": "x"}}})
+    first, second = config.robots[1].controller, config.robots[2].controller
+    assert (first.kind, first.k1, first.k2) == ("linear", 2.0, 1.0)
+    assert (second.kind, second.k1, second.k2) == ("linear", 2.0, 3.0)
+    assert second.params == {"k1": 2.0, "k2": 3, "extra": "x"}
+    again = parse_config(config.to_mapping(), str(PAPER))  # the run folder's config.yaml
+    assert again.robots[1:] == config.robots[1:] and again.faults == config.faults
+
+
+def test_paths_resolve_from_the_scenario_folder(tmp_path: Path) -> None:
+    (tmp_path / "z.json5").write_text("{}")
+    path = write_variant(tmp_path, lambda r: r.update(zenoh={"config_file": "z.json5",
+                                                             "listen": "tcp/127.0.0.1:0"}))
+    config = load_config(path)
+    assert config.zenoh.config_file == str((tmp_path / "z.json5").resolve())
+    assert config.zenoh.listen == ("tcp/127.0.0.1:0",)
+
+
+def test_an_empty_section_means_its_defaults(tmp_path: Path) -> None:
+    path = tmp_path / "x.yaml"
+    path.write_text(PAPER.read_text() + "safety:\nfaults:\ncan:\nworld:\n")
+    config = load_config(path)
+    assert config.safety.max_reading_age == 0.5 and not config.can.enabled

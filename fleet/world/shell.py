@@ -33,7 +33,7 @@ from typing import Any, TextIO
 import numpy as np
 import zenoh
 
-from fleet.faults import SensorFaults, fault_event
+from fleet.faults import SensorFaults, build_link, build_sensor, fault_event
 from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters, OutLink, merge_link_counts
 from fleet.node.session import SessionOptions, make_config
@@ -128,7 +128,7 @@ class WorldNode:
         self._d = np.array([r.d for r in config.robots[1:]])
         plan = config.faults
         self.sensor_faults: dict[int, SensorFaults | None] = {
-            r: plan.build_sensor(r, config.seed) for r in self.robot_ids[1:]}
+            r: build_sensor(plan, r, config.seed) for r in self.robot_ids[1:]}
         self.robot_faults = [f for f in plan.processes if f.robot_id is not None]
         self.world_faults = [f for f in plan.processes if f.target == "world"]
         self.restarts_requested: set[tuple[int, float]] = set()
@@ -324,7 +324,7 @@ class WorldNode:
                     name = can_rx_link(robot)
                     self.can_rx[robot] = OutLink(
                         name, enter(session.declare_publisher(self.keys.can_rx(robot))),
-                        self.counters, self.config.faults.build_link(name, self.config.seed))
+                        self.counters, build_link(self.config.faults, name, self.config.seed))
                 self.can_log = enter(_open_can_log(self.out_dir, self.config.can.log,
                                                    self.resume))
             enter(session.declare_subscriber(self.keys.all_stats(), self.inbox.samples("stats")))
@@ -338,7 +338,7 @@ class WorldNode:
                     self.matched.add(robot)
                 name = sensor_link(robot)
                 sensors[robot] = OutLink(name, pub, self.counters,
-                                         self.config.faults.build_link(name, self.config.seed))
+                                         build_link(self.config.faults, name, self.config.seed))
             control = enter(session.declare_publisher(self.keys.control()))
             enter(session.declare_queryable(self.keys.status(), self._on_status_query))
             enter(session.liveliness().declare_token(self.keys.alive_world()))

@@ -1,0 +1,420 @@
+"""Loading a scenario: the file (text, YAML), ``--set`` overrides, expressions, the model
+(`fleet.scenario.model`), the rules across fields, paths and endpoints; then the checks
+that need knowledge from the layers above, injected by the caller (`load_checked`).
+
+Every failure is one `ConfigError` line: ``<file>: <key>: <rule>, got <value>``.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import re
+from collections.abc import Callable, Collection, Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import yaml
+
+from fleet.scenario import model, typed
+from fleet.scenario.errors import ConfigError, got, join_key
+from fleet.scenario.expr import shorten
+from fleet.scenario.faultspec import FaultPlan
+from fleet.scenario.runtime import (
+    CanSpec,
+    ControllerSpec,
+    Feasibility,
+    NoiseSpec,
+    RobotSpec,
+    SafetySpec,
+    ScenarioConfig,
+    WheelSpec,
+    WorldSpec,
+    ZenohSpec,
+)
+
+MAX_FILE_BYTES = 4 * 2**20  # a scenario is a page of YAML; far more is a wrong file
+FeasibilityFn = Callable[[float, float, float, float], Feasibility]
+_LOADER: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+# --- the file ----------------------------------------------------------------------------
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    if isinstance(exc, yaml.MarkedYAMLError) and exc.problem_mark is not None:
+        mark = exc.problem_mark
+        return (f"{exc.problem or exc.context} (line {mark.line + 1}, "
+                f"column {mark.column + 1})")
+    return str(exc)
+
+
+def read_document(path: str | Path) -> Any:
+    """The YAML document in `path`; ConfigError (key ``<file>``) if it cannot be read as
+    one: missing, a folder, too large, binary, not UTF-8, not YAML."""
+    path = Path(path)
+    source = str(path)
+    try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ConfigError(source, "<file>", f"too large for a scenario: {size} bytes, "
+                                                f"at most {MAX_FILE_BYTES}")
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(source, "<file>", f"cannot read: {exc.strerror}") from None
+    nul = data.find(b"\x00")
+    if nul >= 0:
+        raise ConfigError(source, "<file>", f"not a text file (a NUL byte at offset {nul})")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(source, "<file>", f"not a text file (byte 0x{data[exc.start]:02x} "
+                                            f"at offset {exc.start} is not UTF-8)") from None
+    try:
+        return yaml.load(text, Loader=_LOADER)  # noqa: S506 - a safe loader
+    except yaml.YAMLError as exc:
+        raise ConfigError(source, "<file>", f"not valid YAML: {_yaml_problem(exc)}") from None
+    except RecursionError:
+        raise ConfigError(source, "<file>", "not valid YAML: nested too deeply") from None
+
+
+def parse_set(items: Iterable[str]) -> dict[str, Any]:
+    """``--set KEY=VALUE`` pairs; the value is read as YAML (numbers, lists, strings)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError("--set", shorten(item), "expected KEY=VALUE, e.g. "
+                                                      "robots[1].d=1.5")
+        try:
+            out[key] = yaml.load(value, Loader=_LOADER)  # noqa: S506 - a safe loader
+        except (yaml.YAMLError, RecursionError) as exc:
+            problem = _yaml_problem(exc) if isinstance(exc, yaml.YAMLError) else "too deep"
+            raise ConfigError("--set", key, f"the value {shorten(value)} is not valid YAML: "
+                                            f"{problem}") from None
+    return out
+
+
+_PART = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
+
+
+def set_dotted(mapping: dict[str, Any], dotted: str, value: Any, source: str = "<override>"
+               ) -> None:
+    """Set ``a.b[2].c`` in nested dicts and lists, creating mappings where absent."""
+    steps: list[str | int] = []
+    for part in dotted.split("."):
+        match = _PART.fullmatch(part)
+        if not match:
+            raise ConfigError(source, dotted, "override keys look like robots[1].noise.l")
+        steps.append(match.group(1))
+        steps.extend(int(i) for i in re.findall(r"\[(\d+)\]", match.group(2)))
+    node: Any = mapping
+    for here, nxt in zip(steps, steps[1:]):
+        try:
+            if isinstance(here, int):
+                node = node[here]
+            else:
+                node = node.setdefault(here, [] if isinstance(nxt, int) else {})
+        except (IndexError, TypeError, AttributeError, KeyError):
+            raise ConfigError(source, dotted, f"no such key in the config ({here!r})") from None
+    try:
+        node[steps[-1]] = value
+    except (IndexError, TypeError, KeyError):
+        raise ConfigError(source, dotted, "no such key in the config") from None
+
+
+# --- model -> runtime --------------------------------------------------------------------
+
+
+def wheel_constraint(wheel_speed_limit: float, track: float) -> tuple[float, float]:
+    """Eq. (1): the inscribed ellipse of a differential drive, a = V/sqrt(2), b = sqrt(2) V / L."""
+    return wheel_speed_limit / math.sqrt(2.0), math.sqrt(2.0) * wheel_speed_limit / track
+
+
+def _controller(value: str | model.Controller | None, default: ControllerSpec, key: str,
+                source: str) -> ControllerSpec:
+    if value is None:
+        return default
+    if isinstance(value, str):
+        value = model.Controller(kind=value)
+    params = {**default.params, **value.params}
+    for legacy in ("k1", "k2"):
+        if getattr(value, legacy) is not None:
+            params[legacy] = getattr(value, legacy)
+    kind = value.kind if value.kind is not None else default.kind
+    entry = value.entry if value.entry is not None else (
+        default.entry if kind == default.kind else None)
+    if kind == "python" and entry is None:
+        raise ConfigError(source, f"{key}.entry", "required key missing: kind python loads "
+                                                  "a module:function")
+    return ControllerSpec(kind, entry, params)
+
+
+def _noise(value: model.Noise | None, default: NoiseSpec) -> NoiseSpec:
+    if value is None:
+        return default
+    return NoiseSpec(*(getattr(default, q) if getattr(value, q) is None else getattr(value, q)
+                       for q in ("l", "psi", "beta")))
+
+
+def _path(value: str | None, key: str, source: str) -> str | None:
+    """A file named in the scenario, relative to the scenario's folder: absolute, existing."""
+    if value is None:
+        return None
+    path = (Path(source).parent / value).resolve()
+    if not path.is_file():
+        raise ConfigError(source, key, f"no such file: {path} ({got(value)})")
+    return str(path)
+
+
+_ENDPOINT = re.compile(r"(?P<proto>[a-z][a-z0-9-]*)/(?P<addr>[^#]+)(?:#.*)?")
+_IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "wss")
+
+
+def endpoint_problem(text: str, *, listen: bool = False, ip: bool = False) -> str | None:
+    """Why `text` is not a Zenoh endpoint (``tcp/127.0.0.1:7447``), or None. A listener
+    may ask for port 0 (any free port)."""
+    match = _ENDPOINT.fullmatch(text)
+    if match is None or (ip and match["proto"] not in _IP_PROTOCOLS):
+        return "must look like tcp/127.0.0.1:7447"
+    if match["proto"] not in _IP_PROTOCOLS:
+        return None
+    host, sep, port = match["addr"].rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return f"must be {match['proto']}/<host>:<port>, e.g. tcp/127.0.0.1:7447"
+    low = 0 if listen else 1
+    if not low <= int(port) <= 65535:
+        return f"port must be {low}-65535"
+    return None
+
+
+def _endpoints(value: str | list[str] | None, key: str, source: str, *, listen: bool
+               ) -> tuple[str, ...]:
+    if value is None:
+        return ()
+    items = [value] if isinstance(value, str) else value
+    for n, item in enumerate(items):
+        problem = endpoint_problem(item, listen=listen)
+        if problem:
+            where = key if isinstance(value, str) else join_key(key, n)
+            raise ConfigError(source, where, f"{problem}, {got(item)}")
+    return tuple(items)
+
+
+def _zenoh(z: model.Zenoh, source: str) -> ZenohSpec:
+    if z.world_endpoint is not None:
+        problem = endpoint_problem(z.world_endpoint, ip=True)
+        if problem:
+            raise ConfigError(source, "zenoh.world_endpoint", f"{problem}, "
+                                                              f"{got(z.world_endpoint)}")
+    return ZenohSpec(
+        mode=z.mode, world_endpoint=z.world_endpoint,
+        connect=_endpoints(z.connect, "zenoh.connect", source, listen=False),
+        listen=_endpoints(z.listen, "zenoh.listen", source, listen=True),
+        config_file=_path(z.config_file, "zenoh.config_file", source),
+        router_config=_path(z.router_config, "zenoh.router_config", source),
+        world_config=_path(z.world_config, "zenoh.world_config", source))
+
+
+def _constraint(r: model.Robot, key: str, source: str) -> tuple[float, float]:
+    if r.a is not None or r.b is not None:
+        if r.a is None or r.b is None:
+            raise ConfigError(source, f"{key}.{'b' if r.a is not None else 'a'}",
+                              "missing: give both a and b, or wheels {V, L}")
+        return r.a, r.b
+    if r.wheels is not None:
+        return wheel_constraint(r.wheels.V, r.wheels.L)
+    raise ConfigError(source, f"{key}.a",
+                      "missing: every robot needs its constraint (a, b) or wheels {V, L}")
+
+
+def _can_nodes(r: model.Robot, key: str, source: str) -> tuple[int, int]:
+    left, right = 2 * (r.id - 1), 2 * (r.id - 1) + 1
+    if r.can is not None:
+        left = left if r.can.left is None else r.can.left
+        right = right if r.can.right is None else r.can.right
+    if left == right:
+        raise ConfigError(source, f"{key}.can.right", f"must differ from the left axis "
+                                                      f"(both {left})")
+    return left, right
+
+
+def _robot(r: model.Robot, n: int, defaults: tuple[ControllerSpec, NoiseSpec],
+           source: str) -> RobotSpec:
+    key = f"robots[{n}]"
+    if r.id != n + 1:
+        raise ConfigError(source, f"{key}.id", f"robots are numbered 1..N from the head in "
+                                               f"order: expected {n + 1}, got {r.id!r} (is "
+                                               f"robot {n + 1} missing?)")
+    a, b = _constraint(r, key, source)
+    head = n == 0
+    if head:
+        for follower_only in ("d", "noise", "controller"):
+            if getattr(r, follower_only) is not None:
+                raise ConfigError(source, f"{key}.{follower_only}",
+                                  "the head (robot 1) follows no one")
+    else:
+        if r.d is None:
+            raise ConfigError(source, f"{key}.d", "missing: the desired separation from "
+                                                  f"robot {r.id - 1}, in m")
+        if r.trajectory is not None:
+            raise ConfigError(source, f"{key}.trajectory",
+                              "only the head (robot 1) drives a trajectory")
+    trajectory = msgspec.to_builtins(r.trajectory or model.PaperTrajectory()) if head else None
+    return RobotSpec(
+        id=r.id, pose=r.pose, a=a, b=b, d=r.d,
+        noise=_noise(r.noise, defaults[1]),
+        controller=_controller(r.controller, defaults[0], f"{key}.controller", source),
+        trajectory=trajectory,
+        wheels=None if r.wheels is None else WheelSpec(r.wheels.V, r.wheels.L, r.wheels.r),
+        can_nodes=_can_nodes(r, key, source),
+        zenoh_config=_path(r.zenoh_config, f"{key}.zenoh_config", source))
+
+
+def _can(c: model.Can, robots: tuple[RobotSpec, ...], source: str) -> CanSpec:
+    if c.enabled:
+        for n, robot in enumerate(robots):
+            if robot.wheels is None:
+                raise ConfigError(source, f"robots[{n}].wheels",
+                                  "missing: CAN needs every robot's wheels {V, L, r}")
+        for n, robot in enumerate(robots):
+            if max(robot.can_nodes) > 63:
+                raise ConfigError(source, f"robots[{n}].can",
+                                  f"the default ODrive node ids {robot.can_nodes} pass 63: "
+                                  "give left and right ids in 0..63")
+        nodes = [node for robot in robots for node in robot.can_nodes]
+        if len(set(nodes)) != len(nodes):
+            raise ConfigError(source, "can", f"two axes share an ODrive node id: {nodes}")
+    return CanSpec(c.enabled, c.watchdog_timeout, c.lag_tau, c.quantum, c.heartbeat_period,
+                   c.log)
+
+
+def _faults(f: model.FaultsFile, n_robots: int, source: str) -> FaultPlan:
+    plan = FaultPlan.from_file(f)
+    for n, (robot, _) in enumerate(plan.sensors):
+        if robot != "*" and isinstance(robot, int) and robot > n_robots:
+            raise ConfigError(source, f"faults.sensors[{n}].robot",
+                              f"no robot {robot} in this scenario (robots 1..{n_robots})")
+    for n, fault in enumerate(plan.processes):
+        if fault.robot_id is not None and fault.robot_id > n_robots:
+            raise ConfigError(source, f"faults.processes[{n}].target",
+                              f"no {fault.target} in this scenario (robots 1..{n_robots})")
+    return plan
+
+
+def _with_default_kinds(raw: dict[str, Any]) -> dict[str, Any]:
+    """A trajectory mapping without `kind` is the paper's (the tag msgspec needs)."""
+    robots = raw.get("robots")
+    if not isinstance(robots, list):
+        return raw
+    fixed = []
+    for robot in robots:
+        if isinstance(robot, dict) and isinstance(robot.get("trajectory"), dict) \
+                and "kind" not in robot["trajectory"]:
+            robot = {**robot, "trajectory": {"kind": "paper", **robot["trajectory"]}}
+        fixed.append(robot)
+    return {**raw, "robots": fixed}
+
+
+def parse_config(raw: Any, source: str = "<config>", *,
+                 allow_infeasible: bool | None = None) -> ScenarioConfig:
+    """Validate a scenario mapping; `source` names it in every error (and its folder is
+    where relative paths start)."""
+    if not isinstance(raw, dict):
+        raise ConfigError(source, "<top level>", f"must be a mapping of scenario keys, "
+                                                 f"{got(raw)}")
+    raw = _with_default_kinds(raw)
+    scenario = typed.convert(raw, model.Scenario, source)
+    defaults = (_controller(scenario.controller, ControllerSpec(), "controller", source),
+                _noise(scenario.noise, NoiseSpec()))
+    robots = tuple(_robot(r, n, defaults, source) for n, r in enumerate(scenario.robots))
+    if scenario.duration < scenario.dt:
+        raise ConfigError(source, "duration", f"must be at least one tick "
+                                              f"(dt={scenario.dt}), got {scenario.duration}")
+    return ScenarioConfig(
+        source=source, name=scenario.name or Path(source).stem, seed=scenario.seed,
+        clock=scenario.clock, dt=scenario.dt, duration=scenario.duration,
+        tick_timeout=scenario.tick_timeout, robots=robots,
+        zenoh=_zenoh(scenario.zenoh, source),
+        allow_infeasible=scenario.allow_infeasible if allow_infeasible is None
+        else allow_infeasible,
+        safety=SafetySpec(scenario.safety.max_reading_age, scenario.safety.max_leader_age),
+        faults=_faults(scenario.faults, len(robots), source),
+        can=_can(scenario.can, robots, source),
+        raw=copy.deepcopy(raw),
+        world=WorldSpec(scenario.world.kind, dict(scenario.world.params)),
+    )
+
+
+def load_config(path: str | Path, overrides: Mapping[str, Any] | None = None, *,
+                allow_infeasible: bool | None = None) -> ScenarioConfig:
+    """Read a YAML scenario, apply dotted-key overrides (``robots[1].d``), validate. Plain
+    parsing: `load_checked` adds the checks the CLI makes before a run."""
+    raw = read_document(path)
+    if isinstance(raw, dict) and overrides:
+        raw = copy.deepcopy(raw)
+        for key, value in overrides.items():
+            set_dotted(raw, key, copy.deepcopy(value), source=str(path))
+    return parse_config(raw, str(path), allow_infeasible=allow_infeasible)
+
+
+# --- the checks that need the layers above -----------------------------------------------
+
+
+def _choice_rule(kind: str, known: Collection[str], what: str) -> str:
+    import difflib
+
+    close = difflib.get_close_matches(kind, list(known), n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    return f"unknown {what}{hint}; known: {', '.join(sorted(known))}, {got(kind)}"
+
+
+def validate(config: ScenarioConfig, *, known_controllers: Collection[str] | None = None,
+             known_worlds: Collection[str] | None = None) -> None:
+    """Names the scenario uses that only the layers above know (the controller and world
+    registries): ConfigError at the first unknown one."""
+    if known_controllers is not None:
+        raw_robots = config.raw.get("robots") or []
+        for n, robot in enumerate(config.robots[1:], start=1):
+            if robot.controller.kind not in known_controllers:
+                own = n < len(raw_robots) and isinstance(raw_robots[n], dict) \
+                    and raw_robots[n].get("controller") is not None
+                raise ConfigError(config.source, f"robots[{n}].controller.kind" if own
+                                  else "controller.kind",
+                                  _choice_rule(robot.controller.kind, known_controllers,
+                                               "controller"))
+    if known_worlds is not None and config.world.kind not in known_worlds:
+        raise ConfigError(config.source, "world.kind",
+                          _choice_rule(config.world.kind, known_worlds, "world"))
+
+
+def theorem1(config: ScenarioConfig, feasibility: FeasibilityFn) -> ScenarioConfig:
+    """`config` with Theorem 1 per pair; refused (ConfigError) at the first infeasible pair
+    unless `config.allow_infeasible`."""
+    results = tuple(
+        (leader.id, follower.id,
+         feasibility(leader.a, follower.a, follower.b, follower.d or math.nan))
+        for leader, follower in zip(config.robots, config.robots[1:]))
+    if not config.allow_infeasible:
+        for n, (leader_id, follower_id, result) in enumerate(results):
+            if not result.feasible:
+                raise ConfigError(
+                    config.source, f"robots[{n + 1}]",
+                    f"pair {leader_id}->{follower_id} fails Theorem 1 "
+                    f"(a_i < min{{a_j, d_j b_j}}): {result.reason}, margin "
+                    f"{result.margin:.6g}; pass --allow-infeasible to run it anyway")
+    return dataclasses.replace(config, feasibility=results)
+
+
+def load_checked(path: str | Path, overrides: Mapping[str, Any] | None = None, *,
+                 allow_infeasible: bool | None = None,
+                 feasibility: FeasibilityFn | None = None,
+                 known_controllers: Collection[str] | None = None,
+                 known_worlds: Collection[str] | None = None) -> ScenarioConfig:
+    """`load_config`, then `validate` against the registries given, then Theorem 1 with
+    the `feasibility` function given (robots.control.theorem1_feasibility)."""
+    config = load_config(path, overrides, allow_infeasible=allow_infeasible)
+    validate(config, known_controllers=known_controllers, known_worlds=known_worlds)
+    return config if feasibility is None else theorem1(config, feasibility)

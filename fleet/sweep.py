@@ -51,7 +51,6 @@ Exit code: 0 if every run exited 0,
 from __future__ import annotations
 
 import argparse
-import copy
 import csv
 import itertools
 import json
@@ -72,24 +71,23 @@ from typing import IO, Any
 
 import yaml
 
-from fleet.scenario.config import ConfigError, load_config, parse_number
+from fleet.preflight import load_scenario
+from fleet.scenario import sweepfile
+from fleet.scenario.config import ConfigError
+from fleet.scenario.sweepfile import FIXED_COLUMNS as FIXED_COLUMNS
+from fleet.scenario.sweepfile import Job, SweepSpec, expand, format_value
+from fleet.scenario.sweepfile import default_workers as default_workers
+from fleet.scenario.sweepfile import short_key as _short_key
 
 EXIT_OK, EXIT_FAILED_RUNS, EXIT_CONFIG, EXIT_INTERRUPTED = 0, 1, 2, 130
 RESULTS_FILE = "results.csv"
 SUMMARY_MD = "results.md"
-FIXED_COLUMNS = ("final_E", "rms_E", "settling_time", "max_ellipse", "messages_dropped",
-                 "converged", "exit_code", "error", "wall_s")
-SWEEP_KEYS = {"name", "description", "base", "duration", "set", "grid", "seeds",
-              "converged_below", "workers", "run_timeout"}
-DEFAULT_CONVERGED_BELOW = 0.01
 # `fleet run` stops its own children within its 3 s grace; beyond this it is stuck.
 STOP_GRACE_S = 10.0
 POLL_S = 0.5
 MAX_ERROR_CHARS = 400
 # More lines than this in one plot are unreadable; the other keys are then pooled.
 MAX_LINES_PER_PLOT = 8
-# One step of a dotted key, as fleet.scenario.config.set_dotted reads it.
-_KEY_PART = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(?:\[\d+\])*")
 
 # Runs `fleet run` in a process that gets SIGTERM if the sweep dies (even by SIGKILL), so an
 # abandoned run cleans up after itself instead of running on. PR_SET_PDEATHSIG survives exec.
@@ -102,246 +100,16 @@ _EXEC_WITH_PARENT = (
 )
 
 
-# --- the sweep file ----------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class SweepSpec:
-    source: str
-    name: str
-    base: str  # path of the scenario, as the subprocesses (same cwd) open it
-    duration: float | None
-    fixed: dict[str, Any]
-    grid: dict[str, list[Any]]
-    seeds: tuple[int, ...]
-    converged_below: float
-    workers: int
-    run_timeout: float
-
-    @property
-    def keys(self) -> list[str]:
-        return list(self.grid)
-
-    @property
-    def columns(self) -> list[str]:
-        return ["run", *self.keys, "seed", *FIXED_COLUMNS]
-
-
-@dataclass(frozen=True)
-class Job:
-    """One run: a grid point with one seed."""
-
-    index: int  # of the grid point, in grid order
-    name: str
-    values: tuple[Any, ...]
-    seed: int
-    overrides: dict[str, Any]
-
-    @property
-    def identity(self) -> tuple[str, ...]:
-        return (*(format_value(v) for v in self.values), str(self.seed))
-
-
-def default_workers() -> int:
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, 2))
-
-
-def format_value(value: Any) -> str:
-    """A swept value as written in results.csv, and as resume matches it."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float, str)):
-        return str(value)
-    return json.dumps(value, sort_keys=True, separators=(",", ":"))
-
-
-def _positive(source: str, key: str, value: Any) -> float:
-    try:
-        number = parse_number(value)
-    except ValueError as exc:
-        raise ConfigError(source, key, str(exc)) from exc
-    if not math.isfinite(number) or number <= 0:
-        raise ConfigError(source, key, f"must be a number > 0, got {value!r}")
-    return number
-
-
-def _check_key(source: str, where: str, key: Any) -> str:
-    if not isinstance(key, str):
-        raise ConfigError(source, where, f"keys must be dotted config keys, got {key!r}")
-    if not all(_KEY_PART.fullmatch(part) for part in key.split(".")):
-        raise ConfigError(source, f"{where}.{key}",
-                          "keys look like robots[1].noise.l or faults.links[0].loss")
-    if key == "seed":
-        raise ConfigError(source, f"{where}.seed", "give the seeds with seeds: (a count or a list)")
-    return key
-
-
-def _read_seeds(source: str, value: Any) -> tuple[int, ...]:
-    if value is None:
-        return (0,)
-    if type(value) is int:
-        if value < 1:
-            raise ConfigError(source, "seeds", f"a count must be >= 1, got {value}")
-        return tuple(range(value))
-    if not isinstance(value, list) or not value:
-        raise ConfigError(source, "seeds", f"must be a count or a non-empty list, got {value!r}")
-    for n, seed in enumerate(value):
-        if type(seed) is not int or seed < 0:
-            raise ConfigError(source, f"seeds[{n}]", f"must be an integer >= 0, got {seed!r}")
-    if len(set(value)) != len(value):
-        raise ConfigError(source, "seeds", f"has repeated seeds: {value!r}")
-    return tuple(value)
-
-
-def _read_grid(source: str, value: Any) -> dict[str, list[Any]]:
-    if not isinstance(value, Mapping) or not value:
-        raise ConfigError(source, "grid", "must be a non-empty mapping of dotted key -> list "
-                                          "of values, e.g. faults.links[0].loss: [0, 0.3]")
-    grid: dict[str, list[Any]] = {}
-    for key, values in value.items():
-        key = _check_key(source, "grid", key)
-        if key in ("run", *FIXED_COLUMNS):
-            raise ConfigError(source, f"grid.{key}", "clashes with a results.csv column")
-        if not isinstance(values, list) or not values:
-            raise ConfigError(source, f"grid.{key}",
-                              f"must be a non-empty list of values, got {values!r}")
-        shown = [format_value(v) for v in values]
-        repeated = sorted({s for s in shown if shown.count(s) > 1})
-        if repeated:
-            raise ConfigError(source, f"grid.{key}", f"repeats the value {repeated[0]}")
-        grid[key] = list(values)
-    return grid
+# --- the sweep file: its model is the scenario layer's (fleet.scenario.sweepfile) ----------
 
 
 def load_sweep(path: str | Path, workers: int | None = None) -> SweepSpec:
-    """Read and validate a sweep file, and check its base scenario and every grid point.
-
-    Raises ConfigError naming the sweep file and the key. A grid point that the scenario
-    rejects is not an error here (it becomes a row of results.csv) unless every point is.
-    """
-    path = Path(path)
-    source = str(path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(source, "<file>", f"cannot read: {exc.strerror}") from exc
-    except yaml.YAMLError as exc:
-        raise ConfigError(source, "<file>", f"not valid YAML: {exc}") from exc
-    if not isinstance(raw, Mapping):
-        raise ConfigError(source, "<top level>", f"must be a mapping, got {raw!r}")
-    unknown = sorted(set(raw) - SWEEP_KEYS)
-    if unknown:
-        raise ConfigError(source, str(unknown[0]),
-                          f"unknown key; expected one of {', '.join(sorted(SWEEP_KEYS))}")
-    name = raw.get("name", path.stem)
-    if not isinstance(name, str) or not name:
-        raise ConfigError(source, "name", f"must be a non-empty string, got {name!r}")
-    base_raw = raw.get("base")
-    if not isinstance(base_raw, str) or not base_raw:
-        raise ConfigError(source, "base", "missing: the scenario to sweep, relative to this "
-                                          "file, e.g. base: ../paper.yaml")
-    base = os.path.normpath(os.path.join(path.parent, base_raw))
-    if not Path(base).is_file():
-        raise ConfigError(source, "base", f"no such scenario file: {base}")
-    duration = (None if raw.get("duration") is None
-                else _positive(source, "duration", raw["duration"]))
-    fixed_raw = raw.get("set") or {}
-    if not isinstance(fixed_raw, Mapping):
-        raise ConfigError(source, "set", f"must be a mapping of dotted key -> value, "
-                                         f"got {fixed_raw!r}")
-    fixed = {_check_key(source, "set", k): v for k, v in fixed_raw.items()}
-    grid = _read_grid(source, raw.get("grid"))
-    seeds = _read_seeds(source, raw.get("seeds"))
-    converged_below = _positive(source, "converged_below",
-                                raw.get("converged_below", DEFAULT_CONVERGED_BELOW))
-    n_workers = raw.get("workers") if workers is None else workers
-    if n_workers is None:
-        n_workers = default_workers()
-    if type(n_workers) is not int or n_workers < 1:
-        raise ConfigError(source, "workers", f"must be an integer >= 1, got {n_workers!r}")
-
-    # The base and the fixed overrides must hold on their own: otherwise every run would fail.
-    try:
-        load_config(base, _fixed_overrides({}, duration))
-    except ConfigError as exc:
-        raise ConfigError(source, "duration" if exc.key == "duration" else "base",
-                          str(exc)) from exc
-    try:
-        scenario = load_config(base, _fixed_overrides(fixed, duration))
-    except ConfigError as exc:
-        # The base alone is fine, so the culprit is in `set`: name the key it came from.
-        culprit = _owning_key(exc.key, fixed)
-        raise ConfigError(source, f"set.{culprit}" if culprit else "set", str(exc)) from exc
-    run_timeout = (_positive(source, "run_timeout", raw["run_timeout"])
-                   if raw.get("run_timeout") is not None else 120.0 + 5.0 * scenario.duration)
-    spec = SweepSpec(source=source, name=name, base=base, duration=duration, fixed=fixed,
-                     grid=grid, seeds=seeds, converged_below=converged_below,
-                     workers=n_workers, run_timeout=run_timeout)
-    errors = [check_point(spec, job) for job in expand(spec) if job.seed == seeds[0]]
-    if all(e is not None for e in errors):
-        first: ConfigError = errors[0]  # type: ignore[assignment]
-        culprit = _owning_key(first.key, grid)
-        hint = (" (a list entry must exist before the grid sets its keys: create it with set:, "
-                "e.g. set: {faults: {links: [{match: '*'}]}})"
-                if "no such key" in first.rule else "")
-        raise ConfigError(source, f"grid.{culprit}" if culprit else "grid",
-                          f"every grid point fails: {first}{hint}")
-    return spec
-
-
-def _owning_key(key: str, keys: Mapping[str, Any]) -> str | None:
-    """The override among `keys` that `key` (from a scenario error) lies in, if any."""
-    for candidate in keys:
-        if key == candidate or key.startswith((f"{candidate}.", f"{candidate}[")):
-            return candidate
-    return None
-
-
-def _fixed_overrides(fixed: Mapping[str, Any], duration: float | None) -> dict[str, Any]:
-    overrides = copy.deepcopy(dict(fixed))
-    if duration is not None:
-        overrides["duration"] = duration
-    return overrides
-
-
-def _short_key(key: str, keys: Sequence[str]) -> str:
-    last = re.sub(r"\[\d+\]", "", key.rsplit(".", 1)[-1])
-    if sum(re.sub(r"\[\d+\]", "", k.rsplit(".", 1)[-1]) == last for k in keys) > 1:
-        last = key
-    return re.sub(r"[^A-Za-z0-9]+", "-", last).strip("-") or "key"
-
-
-def _safe(text: str) -> str:
-    # A leading minus is kept: a delay of -0.1 must not look like 0.1 in the folder name.
-    return re.sub(r"[^A-Za-z0-9.+-]+", "~", text)[:24]
-
-
-def expand(spec: SweepSpec) -> list[Job]:
-    """Every (grid point, seed), grid point major, in the grid's order."""
-    jobs = []
-    for index, values in enumerate(itertools.product(*spec.grid.values())):
-        label = "_".join(f"{_short_key(k, spec.keys)}{_safe(format_value(v))}"
-                         for k, v in zip(spec.keys, values))
-        for seed in spec.seeds:
-            overrides = _fixed_overrides(spec.fixed, spec.duration)
-            for key, value in zip(spec.keys, values):
-                overrides[key] = copy.deepcopy(value)
-            jobs.append(Job(index=index, name=f"{index:03d}-{label[:80]}-s{seed}",
-                            values=tuple(values), seed=seed, overrides=overrides))
-    return jobs
+    """The sweep file, its base and grid points judged by `fleet run`'s loading step."""
+    return sweepfile.load_sweep(path, workers, loader=load_scenario)
 
 
 def check_point(spec: SweepSpec, job: Job) -> ConfigError | None:
-    """The scenario's verdict on one run's overrides, as `fleet run` would give it."""
-    try:
-        load_config(spec.base, {**job.overrides, "seed": job.seed})
-    except ConfigError as exc:
-        return exc
-    return None
+    return sweepfile.check_point(spec, job, loader=load_scenario)
 
 
 # --- running -----------------------------------------------------------------------------

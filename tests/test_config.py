@@ -132,7 +132,7 @@ def test_unreadable_and_invalid_yaml(tmp_path: Path) -> None:
     ("+1" * 50_000, "too long"),
     ("-" * 150 + "1", "nested too deeply"),
     ("1" + "+1" * 60, "more than"),
-    ("sqrt(" * 30 + "2" + ")" * 30, "more than"),
+    ("-(" * 45 + "1" + ")" * 45, "nested too deeply"),
     ("1e999", "not finite"),
     ("2 *", "not an expression"),
     ("[1, 2]", "only numbers"),

@@ -22,6 +22,8 @@ from fleet.faults import (
     ProcessFault,
     SensorFaults,
     SensorFaultSpec,
+    build_link,
+    build_sensor,
     fault_event,
     rng_for,
 )
@@ -340,9 +342,11 @@ def test_counters_balance(loss: float, duplicate: float, reorder: float, jitter:
 @pytest.mark.parametrize(("entry", "message"), [
     ({"loss": 1.5}, "configs/x.yaml: faults.links[0].loss: must be in [0, 1], got 1.5"),
     ({"duplicate": -0.1}, "faults.links[0].duplicate: must be in [0, 1]"),
-    ({"reorder": float("nan"), "reorder_delay": 0.1}, "faults.links[0].reorder: must be in"),
+    ({"reorder": float("nan"), "reorder_delay": 0.1}, "faults.links[0].reorder: must be finite"),
     ({"delay": -0.01}, "faults.links[0].delay: must be a finite number >= 0"),
-    ({"jitter": "fast"}, "faults.links[0].jitter: must be a number, got 'fast'"),
+    ({"jitter": "fast"}, "faults.links[0].jitter: must be a number or an expression"),
+    ({"jitter": "1/0"}, "faults.links[0].jitter: must be a number or an expression such as "
+                        "sqrt(2): division by zero, got '1/0'"),
     ({"loss": True}, "faults.links[0].loss: must be a number, got True"),
     ({"lose": 0.1}, "faults.links[0].lose: unknown key (did you mean 'loss'?)"),
     ({"partitions": [[2.0, 1.0]]}, "faults.links[0].partitions[0]: t_end must be > t_start"),
@@ -370,8 +374,7 @@ def test_link_spec_from_mapping_alone() -> None:
     assert spec == LinkFaultSpec(delay=0.05, partitions=((1.0, 2.0),))
     with pytest.raises(ValueError, match=r"^configs/x.yaml: loss: must be in \[0, 1\], got 7$"):
         LinkFaultSpec.from_mapping({"loss": 7}, WHERE)
-    with pytest.raises(ValueError, match="LinkFaultSpec: loss: must be in"):
-        LinkFaultSpec(loss=7)
+    assert LinkFaultSpec.from_mapping({"delay": "50e-3", "loss": None}, WHERE).delay == 0.05
 
 
 @pytest.mark.parametrize(("plan", "message"), [
@@ -406,10 +409,10 @@ def test_link_spec_from_mapping_alone() -> None:
      "faults.processes[0].restrat_at: unknown key (did you mean 'restart_at'?)"),
     ({"processes": [{"target": "robot:2", "kill_at": 1, "restart_at": 3},
                     {"target": "robot:2", "kill_at": 2}]},
-     "faults.processes[1].kill_at: overlaps faults.processes[0]"),
+     "faults.processes[1].kill_at: overlaps processes[0]"),
     ({"processes": [{"target": "robot:2", "kill_at": 5},
                     {"target": "robot:2", "kill_at": 1, "restart_at": 6}]},
-     "faults.processes[1].kill_at: overlaps faults.processes[0]"),
+     "faults.processes[1].kill_at: overlaps processes[0]"),
 ])
 def test_plan_config_errors_name_the_key(plan: object, message: str) -> None:
     with pytest.raises(ValueError) as info:
@@ -440,9 +443,9 @@ def test_plan_parses_and_first_match_wins() -> None:
     assert [p.target for p in plan.processes] == ["robot:2", "robot:2", "world"]
     assert [p.robot_id for p in plan.processes] == [2, 2, None]
     assert plan.processes[1].restart_at is None
-    assert isinstance(plan.build_link("lead/1->2", 1), FaultyLink)
-    assert plan.build_link("can/1", 1) is None
-    assert isinstance(plan.build_sensor(1, 1), SensorFaults)
+    assert isinstance(build_link(plan, "lead/1->2", 1), FaultyLink)
+    assert build_link(plan, "can/1", 1) is None
+    assert isinstance(build_sensor(plan, 1, 1), SensorFaults)
 
 
 @pytest.mark.parametrize("empty", [None, {}, {"links": None, "sensors": [], "processes": None}])
@@ -534,10 +537,12 @@ def test_sensor_counters_balance_and_seed_reproduces(
 
 def test_sensor_spec_accepts_sequences_and_rejects_bad_values() -> None:
     assert SensorFaultSpec(bias=[1, 2, 3]).bias == (1.0, 2.0, 3.0)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="SensorFaultSpec: noise_std.l: must be a finite"):
-        SensorFaultSpec(noise_std=(-1.0, 0.0, 0.0))
-    with pytest.raises(ValueError, match="bias: must be a mapping"):
-        SensorFaultSpec(bias=(1.0, 2.0))  # type: ignore[arg-type]
+    assert SensorFaultSpec.from_mapping({"bias": [1, "pi", 3]}, WHERE).bias == (
+        1.0, math.pi, 3.0)
+    with pytest.raises(ValueError, match=r"^configs/x.yaml: noise_std\[0\]: must be a finite"):
+        SensorFaultSpec.from_mapping({"noise_std": [-1.0, 0.0, 0.0]}, WHERE)
+    with pytest.raises(ValueError, match="bias: must be a mapping with keys l, psi, beta"):
+        SensorFaultSpec.from_mapping({"bias": [1.0, 2.0]}, WHERE)
 
 
 # --- process faults and events -----------------------------------------------------------

@@ -86,8 +86,8 @@ def parse_set(items: Iterable[str]) -> dict[str, Any]:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise ConfigError("--set", shorten(item), "expected KEY=VALUE, e.g. "
-                                                      "robots[1].d=1.5")
+            shown = item if len(item) <= 60 else f"{item[:60]}..."
+            raise ConfigError("--set", shown, "expected KEY=VALUE, e.g. robots[1].d=1.5")
         try:
             out[key] = yaml.load(value, Loader=_LOADER)  # noqa: S506 - a safe loader
         except (yaml.YAMLError, RecursionError) as exc:

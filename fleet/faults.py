@@ -248,7 +248,7 @@ class SensorFaults:
             else:
                 self.stale += 1
             return self._last
-        bias, std = self.spec.bias, self.spec.noise_std
+        bias, std = self.spec.bias_reading, self.spec.noise_std_reading
         out = (float(reading[0]) + bias[0] + std[0] * float(z[0]),
                float(reading[1]) + bias[1] + std[1] * float(z[1]),
                float(reading[2]) + bias[2] + std[2] * float(z[2]))

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -175,3 +178,48 @@ def test_an_empty_section_means_its_defaults(tmp_path: Path) -> None:
     path.write_text(PAPER.read_text() + "safety:\nfaults:\ncan:\nworld:\n")
     config = load_config(path)
     assert config.safety.max_reading_age == 0.5 and not config.can.enabled
+
+
+def test_the_published_json_schema_is_current() -> None:
+    from fleet.scenario.schema import DEFAULT_PATH, schema_text
+
+    assert DEFAULT_PATH == PAPER.parents[1] / "docs" / "scenario.schema.json"
+    assert DEFAULT_PATH.read_text() == schema_text(), (
+        "docs/scenario.schema.json is stale: run python -m fleet.scenario.schema")
+    schema = json.loads(schema_text())
+    robot = schema["$defs"]["Robot"]
+    assert robot["additionalProperties"] is False and set(robot["required"]) == {"id", "pose"}
+
+
+def test_the_scenario_layer_imports_nothing_from_robots_or_sim_world() -> None:
+    code = ("import sys, fleet.scenario.config, fleet.scenario.sweepfile, "
+            "fleet.scenario.resources, fleet.scenario.schema, fleet.faults; "
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('robots', 'sim_world')); "
+            "print(bad); sys.exit(1 if bad else 0)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            cwd=PAPER.parents[1], timeout=60)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_resource_preflight_refuses_far_beyond_and_warns_when_tight() -> None:
+    from fleet.scenario.resources import Machine, preflight
+
+    def column(n: int) -> dict:
+        raw = yaml.safe_load(PAPER.read_text())
+        raw["robots"] = raw["robots"][:1] + [
+            {**raw["robots"][1], "id": j, "pose": [-1.5 * j, 0.0, 0.0]} for j in range(2, n + 1)]
+        return raw
+
+    machine = Machine(cores=2, memory_available_mb=24_000.0)
+    warnings: list[str] = []
+    small = parse_config(column(3), "x.yaml")
+    assert preflight(small, machine=machine, warn=warnings.append).processes == 4
+    assert warnings == []
+    big = parse_config(column(500), "x.yaml")
+    with pytest.raises(ConfigError, match=r"robots: 500 robots need ~26\.9 GB.*--force-resources"):
+        preflight(big, machine=machine, warn=warnings.append)
+    preflight(big, machine=machine, force=True, warn=warnings.append)
+    assert len(warnings) == 1 and "500 robots are tight" in warnings[0]
+    tight = parse_config({**column(150), "clock": "realtime"}, "x.yaml")
+    preflight(tight, machine=machine, warn=warnings.append)
+    assert "ticks will be late" in warnings[-1]

@@ -153,6 +153,20 @@ class SensorFaultSpec(_Strict):
         _check_windows("outages", self.outages)
         _check_windows("frozen", self.frozen)
 
+    @property
+    def bias_reading(self) -> Reading:
+        return _reading(self.bias)
+
+    @property
+    def noise_std_reading(self) -> Reading:
+        return _reading(self.noise_std)
+
+
+def _reading(value: Quantities | Spreads | tuple[float, float, float]) -> Reading:
+    if isinstance(value, (Quantities, Spreads)):
+        return (value.l, value.psi, value.beta)
+    return value
+
 
 class ProcessFault(_Strict):
     """Kill a process at `kill_at` (s) and, unless `restart_at` is None, start it again then.

@@ -21,7 +21,7 @@ import yaml
 from fleet.scenario import model, typed
 from fleet.scenario.errors import ConfigError, got, join_key
 from fleet.scenario.expr import shorten
-from fleet.scenario.faultspec import FaultPlan
+from fleet.scenario.faultspec import FaultPlan, FaultsFile
 from fleet.scenario.runtime import (
     CanSpec,
     ControllerSpec,
@@ -291,7 +291,7 @@ def _can(c: model.Can, robots: tuple[RobotSpec, ...], source: str) -> CanSpec:
                    c.log)
 
 
-def _faults(f: model.FaultsFile, n_robots: int, source: str) -> FaultPlan:
+def _faults(f: FaultsFile, n_robots: int, source: str) -> FaultPlan:
     plan = FaultPlan.from_file(f)
     for n, (robot, _) in enumerate(plan.sensors):
         if robot != "*" and isinstance(robot, int) and robot > n_robots:

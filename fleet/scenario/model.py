@@ -183,8 +183,8 @@ class Scenario(_Strict):
 
 def json_schema() -> dict[str, Any]:
     """The scenario's JSON Schema, numbers also as expression strings (``sqrt(2)``)."""
-    schema: dict[str, Any] = msgspec.json.schema(Scenario)
-    return _expressions_allowed(schema)
+    schema: dict[str, Any] = _expressions_allowed(msgspec.json.schema(Scenario))
+    return schema
 
 
 def _expressions_allowed(node: Any) -> Any:

@@ -42,6 +42,11 @@ class _Strict(Struct, forbid_unknown_fields=True):
         """Validate a config mapping; errors read "<where>: <path>.<key>: <rule>, got ..."."""
         return typed.convert({} if mapping is None else mapping, cls, where, path=path)
 
+    def as_dict(self) -> dict[str, Any]:
+        """Field -> value, nested specs as dicts (as dataclasses.asdict gives)."""
+        return {name: value.as_dict() if isinstance(value, _Strict) else value
+                for name in self.__struct_fields__ for value in (getattr(self, name),)}
+
 
 class GilbertElliott(_Strict):
     """Two-state burst-loss chain, stepped once per offered message, starting in "good".

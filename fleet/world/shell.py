@@ -16,7 +16,6 @@ recorded run.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import logging
 import math
@@ -295,13 +294,13 @@ class WorldNode:
     def _record_planned_faults(self) -> None:
         plan = self.config.faults
         for pattern, spec in plan.links:
-            params = {k: v for k, v in dataclasses.asdict(spec).items()
+            params = {k: v for k, v in spec.as_dict().items()
                       if v not in (0, 0.0, (), None)}
             self.event(0.0, "link_faults", pattern, **params)
             for t_start, t_end in spec.partitions:
                 self.event(t_start, "partition", pattern, t_end=t_end)
         for robot, spec in plan.sensors:
-            params = {k: v for k, v in dataclasses.asdict(spec).items()
+            params = {k: v for k, v in spec.as_dict().items()
                       if v not in (0, 0.0, (), None, (0.0, 0.0, 0.0))}
             self.event(0.0, "sensor_faults", f"robot:{robot}", **params)
         for fault in plan.processes:

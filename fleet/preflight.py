@@ -10,10 +10,11 @@ from typing import Any
 
 from fleet.scenario.config import ScenarioConfig, load_checked
 from fleet.scenario.resources import preflight
+from fleet.worlds import WORLDS as _WORLD_FACTORIES
 from robots.control import CONTROLLERS, theorem1_feasibility
 
-# The worlds `fleet world` can drive; a new backend adds its name here.
-WORLDS = ("kinematic",)
+# The worlds `fleet world` can drive (fleet.worlds registers them).
+WORLDS = tuple(_WORLD_FACTORIES)
 
 
 def known_controllers() -> tuple[str, ...]:

@@ -104,7 +104,7 @@ CASES = [
          _set("robots[0].trajectory", {"kind": "constant", "vv": 1})),
     Case("controller-kind", "robots[1].controller.kind", "did you mean 'paper'",
          _set("robots[1].controller", "papr")),
-    Case("world-kind", "world.kind", "unknown world", _set("world", {"kind": "unity"})),
+    Case("world-kind", "world.kind", "must be one of kinematic", _set("world", {"kind": "unity"})),
     # out of range
     Case("d-negative", "robots[1].d", "must be > 0 got -1", _set("robots[1].d", -1)),
     Case("dt-zero", "dt", "must be > 0", _set("dt", 0)),

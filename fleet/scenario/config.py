@@ -3,6 +3,7 @@ expressions, loading and runtime types)."""
 
 from __future__ import annotations
 
+from fleet.scenario.constraints import wheel_constraint
 from fleet.scenario.errors import ConfigError
 from fleet.scenario.expr import ExpressionError, parse_number
 from fleet.scenario.load import (
@@ -15,7 +16,6 @@ from fleet.scenario.load import (
     set_dotted,
     theorem1,
     validate,
-    wheel_constraint,
 )
 from fleet.scenario.runtime import (
     AUTO_ROUTER_ABOVE,
@@ -29,9 +29,9 @@ from fleet.scenario.runtime import (
     SafetySpec,
     ScenarioConfig,
     WheelSpec,
-    WorldSpec,
     ZenohSpec,
 )
+from fleet.scenario.world_spec import WorldSpec
 
 __all__ = [
     "AUTO_ROUTER_ABOVE", "CLOCKS", "ZENOH_MODES", "CanSpec", "ConfigError", "ControllerSpec",

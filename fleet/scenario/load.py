@@ -19,6 +19,7 @@ import msgspec
 import yaml
 
 from fleet.scenario import model, typed
+from fleet.scenario.constraints import wheel_constraint
 from fleet.scenario.errors import ConfigError, got, join_key
 from fleet.scenario.expr import shorten
 from fleet.scenario.faultspec import FaultPlan, FaultsFile
@@ -31,9 +32,9 @@ from fleet.scenario.runtime import (
     SafetySpec,
     ScenarioConfig,
     WheelSpec,
-    WorldSpec,
     ZenohSpec,
 )
+from fleet.scenario.world_spec import WorldSpec, WorldSpecError, read_world
 
 MAX_FILE_BYTES = 4 * 2**20  # a scenario is a page of YAML; far more is a wrong file
 FeasibilityFn = Callable[[float, float, float, float], Feasibility]
@@ -128,9 +129,11 @@ def set_dotted(mapping: dict[str, Any], dotted: str, value: Any, source: str = "
 # --- model -> runtime --------------------------------------------------------------------
 
 
-def wheel_constraint(wheel_speed_limit: float, track: float) -> tuple[float, float]:
-    """Eq. (1): the inscribed ellipse of a differential drive, a = V/sqrt(2), b = sqrt(2) V / L."""
-    return wheel_speed_limit / math.sqrt(2.0), math.sqrt(2.0) * wheel_speed_limit / track
+def _world(value: str | dict[str, Any] | None, source: str) -> WorldSpec:
+    try:
+        return read_world(value)
+    except WorldSpecError as exc:
+        raise ConfigError(source, exc.key, exc.rule) from None
 
 
 def _controller(value: str | model.Controller | None, default: ControllerSpec, key: str,
@@ -344,7 +347,7 @@ def parse_config(raw: Any, source: str = "<config>", *,
         faults=_faults(scenario.faults, len(robots), source),
         can=_can(scenario.can, robots, source),
         raw=copy.deepcopy(raw),
-        world=WorldSpec(scenario.world.kind, dict(scenario.world.params)),
+        world=_world(scenario.world, source),
     )
 
 

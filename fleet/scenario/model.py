@@ -152,13 +152,6 @@ class Can(_Strict):
     log: Literal["candump", "blf"] = "candump"
 
 
-class World(_Strict):
-    """The world backend: `kind` names it, `params` is for the backend to check."""
-
-    kind: Annotated[str, Meta(min_length=1)] = "kinematic"
-    params: dict[str, Any] = field(default_factory=dict)
-
-
 class Scenario(_Strict):
     """A column-formation scenario (configs/paper.yaml is Section V of the paper)."""
 
@@ -178,7 +171,9 @@ class Scenario(_Strict):
     safety: Safety = field(default_factory=Safety)
     faults: FaultsFile = field(default_factory=FaultsFile)
     can: Can = field(default_factory=Can)
-    world: World = field(default_factory=World)
+    # {kind: kinematic} (the default) or {kind: mujoco, <physics>}: fleet.scenario.world_spec
+    # reads it, the kind a name or a mapping.
+    world: str | dict[str, Any] | None = None
 
 
 def json_schema() -> dict[str, Any]:

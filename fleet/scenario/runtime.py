@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from fleet.scenario.faultspec import FaultPlan
+from fleet.scenario.world_spec import WorldSpec
 
 CLOCKS = ("lockstep", "realtime")
 ZENOH_MODES = ("auto", "peer", "client")
@@ -119,14 +120,6 @@ class ZenohSpec:
 
 
 @dataclass(frozen=True)
-class WorldSpec:
-    """The world backend: `kind` names it, `params` is the backend's to check."""
-
-    kind: str = "kinematic"
-    params: dict[str, Any] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
 class ScenarioConfig:
     source: str
     name: str
@@ -142,7 +135,7 @@ class ScenarioConfig:
     faults: FaultPlan
     can: CanSpec
     raw: dict[str, Any] = field(repr=False)
-    world: WorldSpec = field(default_factory=WorldSpec)
+    world: WorldSpec = field(default_factory=WorldSpec)  # fleet/scenario/world_spec.py
     # Theorem 1 per (leader, follower): filled by the loading step that knows the theorem
     # (fleet.preflight), empty from plain parsing.
     feasibility: tuple[tuple[int, int, Feasibility], ...] = ()
@@ -177,7 +170,7 @@ class ScenarioConfig:
                        "max_leader_age": self.safety.max_leader_age},
             "faults": self.faults.to_mapping(),
             "can": dict(vars(self.can)),
-            "world": {"kind": self.world.kind, "params": dict(self.world.params)},
+            "world": self.world.to_mapping(),
             "robots": [_robot_mapping(r) for r in self.robots],
         }
 

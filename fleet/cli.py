@@ -3,17 +3,22 @@
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import logging
 import os
-import signal
 import sys
 from pathlib import Path
 from typing import Any
 
 from fleet.node.idclaim import ClaimRefused
-from fleet.node.session import SessionOptions, robot_options, world_options
+from fleet.node.session import (
+    SessionOptions,
+    add_run_id_argument,
+    add_zenoh_arguments,
+    options_from_args,
+    robot_options,
+    world_options,
+)
 from fleet.scenario.config import ConfigError, ScenarioConfig, load_config, parse_set
 
 EXIT_CONFIG = 2
@@ -37,12 +42,8 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
 
 
 def _zenoh_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--mode", choices=("peer", "client"), help="Zenoh mode")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="Zenoh endpoint to connect to (repeatable)")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="Zenoh endpoint to listen on (repeatable)")
-    p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file")
+    add_zenoh_arguments(p)
+    add_run_id_argument(p)
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -55,6 +56,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def _load(args: argparse.Namespace, *, resources: bool = False
           ) -> tuple[ScenarioConfig, dict[str, Any]]:
+    """The loading step (fleet.preflight): the model, the registry, Theorem 1; with
+    `resources` (fleet run) the resource pre-flight too."""
     from fleet.preflight import load_scenario
 
     overrides = _overrides(args)
@@ -70,12 +73,9 @@ def _session_options(args: argparse.Namespace, config: ScenarioConfig,
     """The CLI's network options, else the scenario's; `own_config` is the process's own
     Zenoh config in the scenario (its credentials), before the shared one."""
     z = config.zenoh
-    return SessionOptions(
-        mode=args.mode or ("peer" if z.mode == "auto" else z.mode),
-        connect=tuple(args.connect) or z.connect,
-        listen=tuple(args.listen) or z.listen,
-        config_file=args.zenoh_config or own_config or z.config_file,
-    )
+    return options_from_args(args, SessionOptions(
+        mode="peer" if z.mode == "auto" else z.mode, connect=z.connect, listen=z.listen,
+        config_file=own_config or z.config_file))
 
 
 def _robot_id(text: str) -> int | str:
@@ -89,12 +89,10 @@ def _robot_id(text: str) -> int | str:
 
 def _die_with_parent() -> None:
     """A process started by `fleet run` ends when its parent does: no orphans (Linux)."""
+    from fleet.node.children import die_with_parent
+
     parent = os.environ.get("FLEET_PARENT_PID")
-    if not parent or not sys.platform.startswith("linux"):
-        return
-    pr_set_pdeathsig = 1
-    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
-    if os.getppid() != int(parent):  # the parent died before prctl took effect
+    if parent and not die_with_parent(int(parent)):
         sys.exit(1)
 
 
@@ -104,7 +102,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     config, overrides = _load(args, resources=True)
     result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
                        allow_infeasible=args.allow_infeasible,
-                       show_progress=not args.quiet, router=args.router, record=args.record)
+                       show_progress=not args.quiet, router=args.router, record=args.record,
+                       force=args.force)
+    try:
+        _report_run(args, result)
+    except KeyboardInterrupt:  # the run and its summary are done: its exit code stands
+        print("interrupted: figures not drawn", file=sys.stderr)
+    return result.exit_code
+
+
+def _report_run(args: argparse.Namespace, result: Any) -> None:
     figures: list[Path] = []
     if result.summary is not None and not args.no_figures:
         from fleet.report import write_figures
@@ -119,23 +126,28 @@ def cmd_run(args: argparse.Namespace) -> int:
     _print_result(result.out_dir, result.summary, figures)
     for failure in result.failures:
         print(f"error: {failure}", file=sys.stderr)
-    return result.exit_code
 
 
 def _print_result(out_dir: Path, summary: dict[str, Any] | None, figures: list[Path]) -> None:
     if summary is None:
         print(f"run folder: {out_dir} (no summary: the world did not finish)")
         return
-    print(f"outcome: {summary['outcome']}  ticks: {summary['ticks_completed']}/"
-          f"{summary['ticks_planned']}  wall: {summary['wall_time_s']}")
+    print(f"outcome: {summary['outcome']}  ticks: {summary.get('ticks_completed')}/"
+          f"{summary.get('ticks_planned')}  wall: {summary.get('wall_time_s')}")
+    if summary.get("error"):
+        print(f"error:   {summary['error']}")
+    if summary.get("data_refused"):
+        print(f"refused: {summary.get('refused')} {summary.get('invalid_messages')}")
     print(f"{'pair':>8} {'final E':>12} {'max E>20s':>12} {'max ellipse':>12} {'settle s':>9}")
-    for name, pair in summary["pairs"].items():
+    for name, pair in summary.get("pairs", {}).items():
         settle = pair["settling_time_E_below_0.05"]
         print(f"{name:>8} {pair['final_E']:12.3e} {pair['max_E_after_20s']:12.3e} "
               f"{pair['max_ellipse']:12.4f} {settle if settle is not None else '-':>9}")
     saturations = summary.get("world", {}).get("saturations", {})
     if any(saturations.values()):
         print(f"saturated commands (world limit): {saturations}")
+    if any(summary.get("controller_errors", {}).values()):
+        print(f"controller errors (robot commanded a stop): {summary['controller_errors']}")
     print(f"run folder: {out_dir}")
     if figures:
         print(f"figures:    {figures[0].parent}/ ({', '.join(f.name for f in figures)})")
@@ -209,13 +221,17 @@ def cmd_report(args: argparse.Namespace) -> int:
     from fleet.report import write_figures
 
     run_dir = Path(args.run)
-    if run_dir.suffix == ".mcap":
-        from fleet.mcap.record import report_from_mcap
+    try:
+        if run_dir.suffix == ".mcap":
+            from fleet.report import report_from_mcap
 
-        run_dir, figures = report_from_mcap(run_dir)
-        print(f"rebuilt from the recording alone: {run_dir}")
-    else:
-        figures = write_figures(run_dir)
+            run_dir, figures = report_from_mcap(run_dir)
+            print(f"rebuilt from the recording alone: {run_dir}")
+        else:
+            figures = write_figures(run_dir)
+    except (ValueError, OSError, EOFError) as exc:  # a cut recording, a missing table
+        print(f"error: {args.run}: cannot report: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
     if args.animate:
         from fleet.animate import write_animation
 
@@ -309,6 +325,18 @@ def cmd_check(args: argparse.Namespace) -> int:
     return code
 
 
+def cmd_new_controller(args: argparse.Namespace) -> int:
+    from fleet.new_controller import write_skeleton
+
+    try:
+        folder = write_skeleton(args.name, Path(args.out) if args.out else None)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    print(f"wrote {folder}/ (pip install -e {folder}; then controller: {args.name})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fleet", description="Column formation control as a multi-process fleet over Zenoh")
@@ -317,23 +345,25 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="run a scenario: the world and every robot as processes")
     _scenario_args(p)
-    p.add_argument("--out", type=Path, help="run folder (default runs/<name>-<time>)")
+    p.add_argument("--out", type=Path, help="run folder (default runs/<name>-<time>); "
+                                            "refused if it holds files, unless --force")
+    p.add_argument("--force", action="store_true",
+                   help="clear the --out run folder of an earlier run first")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip drawing the figures")
     p.add_argument("--router", action="store_true",
                    help="run a Zenoh router and every process as its client (no peer mesh)")
     p.add_argument("--animate", action="store_true", help="also write figures/column.gif")
-    p.add_argument("--record", action="store_true",
-                   help="record every message to run.mcap (with the run folder's tables)")
     p.add_argument("--force-resources", action="store_true",
                    help="start a fleet the resource pre-flight says is too big for this "
                         "machine")
+    p.add_argument("--record", action="store_true",
+                   help="record every message to run.mcap (with the run folder's tables)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("world", help="run the world process by hand")
     _scenario_args(p)
     _zenoh_args(p)
-    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
     p.add_argument("--out", default="runs/world", help="run folder")
     p.add_argument("--progress", action="store_true", help="JSON progress lines on stdout")
     p.add_argument("--startup-timeout", type=float, default=60.0,
@@ -346,7 +376,6 @@ def build_parser() -> argparse.ArgumentParser:
                                        "wheel frames to a python-can bus")
     _scenario_args(p)
     _zenoh_args(p)
-    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
     p.add_argument("--out", default="runs/gateway", help="run folder")
     p.add_argument("--readings", required=True,
                    help="CSV t,robot,l,psi,beta: the scripted reading source")
@@ -366,7 +395,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="robot id, 1 = the head; auto: claim the next free one from the world")
     p.add_argument("--claim-key", help="with --id auto: who claims (default: the host name, "
                                        "a container's id); the same key gets the same id")
-    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
     p.add_argument("--startup-timeout", type=float, default=60.0,
                    help="s to wait for the world (and the follower) to subscribe")
     p.set_defaults(func=cmd_robot)
@@ -376,7 +404,6 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(p)
     _zenoh_args(p)
     p.add_argument("--id", type=int, required=True, help="the robot whose frames to bridge")
-    p.add_argument("--run-id", default="default", help="the run's key prefix fleet/<run-id>")
     p.add_argument("--interface", default="socketcan",
                    help="python-can interface: socketcan, virtual, udp_multicast, ...")
     p.add_argument("--channel", default="can0", help="python-can channel, e.g. can0")
@@ -400,7 +427,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("status", help="the live processes of a run and the world's view")
     p.add_argument("run", nargs="?", help="run folder of `fleet run` (has run.json)")
-    p.add_argument("--run-id", help="the run's id (default: from the run folder)")
+    add_run_id_argument(p, default=None, help="the run's id (default: from the run folder)")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="the world's or the router's endpoint (default: from the run folder)")
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config (credentials)")
@@ -408,24 +435,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_status)
 
-    from fleet import sweep
+    from fleet import sweep_runner
 
     p = sub.add_parser("sweep", help="a grid of runs over any config keys (faults, noise, "
                                      "...) x seeds, in parallel: a table and plots")
-    sweep.add_arguments(p)
-    p.set_defaults(func=sweep.run_from_args)
+    sweep_runner.add_arguments(p)
+    p.set_defaults(func=sweep_runner.run_from_args)
 
     p = sub.add_parser("compare", help="run one scenario with several controllers: a table "
                                        "and a figure side by side")
     p.add_argument("config", help="scenario YAML")
     p.add_argument("--controllers", default="paper,linear,l-psi",
-                   help="comma-separated: paper, sign, linear, l-psi")
+                   help="comma-separated controller names: paper, sign, linear, l-psi, "
+                        "paper-predictive, an installed plugin, or module:function")
     p.add_argument("--worlds", help="comma-separated world kinds (kinematic, mujoco): one run "
                                     "per world with the scenario's controller, instead")
     p.add_argument("--out", type=Path, help="folder (default runs/compare-<name>)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config key, for every run")
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("new-controller", help="write an installable controller package "
+                                              "skeleton (pyproject, factory, test)")
+    p.add_argument("name", help="the controller's name, e.g. my-controller")
+    p.add_argument("--out", help="folder to create (default ./<name>)")
+    p.set_defaults(func=cmd_new_controller)
 
     p = sub.add_parser("check", help="pre-flight check: Theorem 1 per pair, the head's "
                                      "trajectory, a predicted run; non-zero on a violation")
@@ -453,10 +487,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
+        args = build_parser().parse_args(argv)
+        logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                            format="%(asctime)s %(name)s %(levelname)s %(message)s")
         return args.func(args)
     except ConfigError as exc:
         print(f"config error: {exc}", file=sys.stderr)

@@ -18,17 +18,18 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
 import os
 import queue
 import signal
 import threading
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import zenoh
 
 from fleet.faults import ProcessSchedule, build_link
+from fleet.node.freshness import ReceiveGuard
 from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters, OutLink
 from fleet.node.session import SessionOptions, make_config
@@ -41,10 +42,9 @@ from fleet.wire.contract import (
     MessageError,
     Reading,
     SensorMsg,
-    can_rx_link,
     can_tx_link,
     command_link,
-    decode_can,
+    control_link,
     decode_command,
     decode_control,
     decode_sensor,
@@ -55,8 +55,10 @@ from fleet.wire.contract import (
     newest,
     sensor_link,
 )
-from robots.control import create_controller, formation_errors
-from robots.trajectory import create_trajectory
+from robots.registry import follower_spec, make_law, make_trajectory
+
+if TYPE_CHECKING:
+    from robots.can_side import RobotCanSide
 
 log = logging.getLogger("fleet.robot")
 
@@ -79,11 +81,11 @@ class RobotNode:
         self.has_follower = robot_id < len(config.robots)
         self.leader = robot_id - 1
         if self.is_head:
-            self.trajectory = create_trajectory(self.spec.trajectory or {"kind": "paper"})
+            self.trajectory = make_trajectory(self.spec.trajectory)
         else:
-            c = self.spec.controller
-            self.controller = create_controller(c.kind, self.spec.a, self.spec.b,
-                                                self.spec.d, c.k1, c.k2)  # type: ignore[arg-type]
+            # Built-in or plugin, behind the guard of robots.api: a failing law stops the robot.
+            self.controller = make_law(self.spec.controller, follower_spec(self.spec))
+        self.halted = True  # no command computed yet, or stopped since: reset the law first
         self.schedule = ProcessSchedule(config.faults.processes, config.dt)
         self.inbox = Inbox()
         self.counters = LinkCounters()
@@ -104,7 +106,13 @@ class RobotNode:
         self.lead_grace_until: float | None = None
         self.serving = False  # alive: data is handled as it arrives
         self.last_heard = time.monotonic()
-        self.axis_errors: dict[int, int] = {}  # node id -> last axis_error of its heartbeat
+        self.guard = ReceiveGuard(config, log)  # issue 15: tick/t against our clock
+        self.session: zenoh.Session | None = None
+        self.can: RobotCanSide | None = None  # the wheels' frames and the axes' lifecycle
+        if self.use_can:
+            from robots.can_side import RobotCanSide
+
+            self.can = RobotCanSide(self)
 
     # --- computing -----------------------------------------------------------------------
 
@@ -114,52 +122,43 @@ class RobotNode:
             return self.trajectory(t)
         reading = self.reading
         if reading is None or t - reading.t > self.safety.max_reading_age + 1e-9:
+            self.halted = True
             return 0.0, 0.0  # no fresh sight of the leader: stop rather than guess
         leader = self.leader_cmd
         if leader is None or t - leader.t > self.safety.max_leader_age + 1e-9:
-            leader_v = 0.0  # stale: assume the leader stopped
+            leader_v, leader_w, leader_t = 0.0, 0.0, None  # stale: assume the leader stopped
         else:
-            leader_v = leader.v
-        x_ij, y_ij = formation_errors(reading.l, reading.psi, self.spec.d)  # type: ignore[arg-type]
-        v, w = self.controller(x_ij, y_ij, leader_v, reading.beta)
-        if not (math.isfinite(v) and math.isfinite(w)):
-            self.last_error = f"tick {tick}: non-finite command ({v}, {w}); stopping"
-            return 0.0, 0.0
+            leader_v, leader_w, leader_t = leader.v, leader.w, leader.t
+        if self.halted:
+            self.controller.reset()
+            self.halted = False
+        errors = self.controller.errors
+        v, w = self.controller(reading.l, reading.psi, reading.beta, leader_v, leader_w, t,
+                               reading.t, leader_t)
+        if self.controller.errors != errors:
+            self.last_error = f"tick {tick}: {self.controller.last_error}"
         return v, w
 
     def _answer(self, tick: int, t: float) -> None:
         v, w = self.command_at(tick, t)
+        if self.can is not None and self.can.axes.must_stop:
+            v, w = 0.0, 0.0  # an axis dropped out of closed loop: stop, tell the follower
         self._publish(tick, t, v, w)
 
     def _publish(self, tick: int, t: float, v: float, w: float) -> None:
+        if self.done:  # the stop has begun: the publishers may be undeclared already
+            return
         command = Command(tick, t, v, w)
         if self.has_follower:  # first down the column: the follower waits on it
             self.lead_out.send(command, t, lambda due: encode_command(
                 CommandMsg(tick, t, due)))
-        if self.use_can:
-            self.cmd_out.send_all(self.wheel_frames(v, w, t), t, lambda due: encode_can(
+        if self.can is not None:
+            self.cmd_out.send_all(self.can.wheel_frames(v, w, t), t, lambda due: encode_can(
                 CanMsg(tick, t, due, (v, w))))
         else:
             self.cmd_out.send(command, t, lambda due: encode_command(
                 CommandMsg(tick, t, due, (v, w))))
         self.last_tick, self.last_t = tick, t
-
-    def wheel_frames(self, v: float, w: float, t: float) -> tuple[bytes, ...]:
-        """(v, w) as the two Set_Input_Vel frames a differential drive's axes take."""
-        wheels = self.spec.wheels
-        if wheels is None:
-            raise ValueError(f"robot {self.id}: CAN needs its wheels {{V, L, r}}")
-        from fleet.wire.can_codec import (
-            encode_set_input_vel,
-            pack_frame,
-            rad_s_to_rev_s,
-            wheel_speeds,
-        )
-
-        omega_l, omega_r = wheel_speeds(v, w, wheels.r, wheels.L)
-        left, right = self.spec.can_nodes
-        return (pack_frame(encode_set_input_vel(left, rad_s_to_rev_s(omega_l), timestamp=t)),
-                pack_frame(encode_set_input_vel(right, rad_s_to_rev_s(omega_r), timestamp=t)))
 
     def _try_lockstep(self) -> None:
         """Answer the oldest buffered tick once its leader's lead is in (if expected)."""
@@ -218,8 +217,8 @@ class RobotNode:
             self._handle_sensor(key, payload)
         elif kind == "lead":
             self._handle_lead(key, payload)
-        elif kind == "can_rx":
-            self._handle_can_rx(key, payload)
+        elif kind == "can_rx" and self.can is not None:
+            self.can.handle_rx(key, payload)
         elif kind in ("leader_joined", "leader_left"):
             log.info("robot %d: leader %d %s", self.id, self.leader, kind.split("_")[1])
             self.leader_gone = kind == "leader_left"
@@ -228,11 +227,14 @@ class RobotNode:
                 # leader velocity. Later ticks follow the world's `lead_expected`.
                 self.abandoned_ticks |= set(self.sensor_buffer)
                 self._try_lockstep()
+        elif kind == "unmatched" and key == "world" and self.config.clock == "lockstep":
+            self._on_silence(world_gone=True)  # lockstep: the token says so, not wall time
         elif kind == "control":
             try:
-                decode_control(key, payload)
+                self.guard.check_control(key, decode_control(key, payload).tick)
             except MessageError as exc:
-                log.warning("dropped invalid control: %s", exc)
+                self.counters.add(control_link(self.id), "invalid")
+                self.guard.refused("invalid control", exc)
                 return
             log.info("robot %d: the world ended the run", self.id)
             self.done = self.ended_by_world = True
@@ -249,10 +251,11 @@ class RobotNode:
         link = sensor_link(self.id)
         try:
             msg = decode_sensor(key, payload)
+            self.guard.check(key, msg.tick, msg.t, msg.readings, self.reading, advance=True)
         except MessageError as exc:
             self.counters.add(link, "invalid")
             self.last_error = str(exc)
-            log.warning("dropped invalid reading: %s", exc)
+            self.guard.refused("invalid reading", exc)
             return
         self.counters.add(link, "received", len(msg.readings))
         if self.stopped_for_silence:
@@ -272,10 +275,11 @@ class RobotNode:
         link = lead_link(self.leader, self.id)
         try:
             msg = decode_command(key, payload)
+            self.guard.check(key, msg.tick, msg.t, msg.commands, self.leader_cmd)
         except MessageError as exc:
             self.counters.add(link, "invalid")
             self.last_error = str(exc)
-            log.warning("dropped invalid leader velocity: %s", exc)
+            self.guard.refused("invalid leader velocity", exc)
             return
         self.counters.add(link, "received", len(msg.commands))
         fresh = newest(msg.commands)
@@ -285,50 +289,33 @@ class RobotNode:
             self.lead_ticks.add(msg.tick)
             self._try_lockstep()
 
-    def _handle_can_rx(self, key: str, payload: bytes) -> None:
-        """Heartbeats and encoder estimates from the robot's motor drivers."""
-        # Imported here: a robot without CAN never loads python-can and cantools (~12 MB).
-        from fleet.wire.can_codec import CMD_HEARTBEAT, FrameError, decode_frame, unpack_frame
+    def _report_error(self) -> None:
+        """Mid-run stats carrying last_error: the world shows it in `fleet status`."""
+        if self.session is not None:
+            self.session.put(self.keys.stats(self.id),
+                             encode_stats(self.id, self.counters.as_dict(), self.last_error))
 
-        link = can_rx_link(self.id)
-        try:
-            msg = decode_can(key, payload)
-        except MessageError as exc:
-            self.counters.add(link, "invalid")
-            log.warning("dropped invalid driver frames: %s", exc)
+    def _on_silence(self, world_gone: bool = False) -> None:
+        """No message for max_reading_age of wall time (realtime), or the world's token
+        gone (lockstep, which never depends on wall time): command a stop, once, say so."""
+        if self.done or (self.config.clock == "lockstep" and not world_gone):
             return
-        for raw in msg.frames:
-            try:
-                frame = decode_frame(unpack_frame(raw))
-            except FrameError as exc:
-                self.counters.add(link, "invalid")
-                self.last_error = f"{key}: driver frame refused ({exc.reason})"
-                continue
-            self.counters.add(link, "received")
-            if frame.cmd_id == CMD_HEARTBEAT:
-                error = int(frame.signals["Axis_Error"])
-                if self.axis_errors.get(frame.node_id, 0) != error:
-                    log.warning("robot %d: axis %d heartbeat: axis_error 0x%x, state %s at "
-                                "t=%.3f s", self.id, frame.node_id, error,
-                                frame.signals["Axis_State"], msg.t)
-                self.axis_errors[frame.node_id] = error
-
-    def _on_silence(self) -> None:
-        """No message for max_reading_age of wall time: command a stop, once, and say so."""
         if self.last_tick >= 0 and not self.stopped_for_silence:
-            log.warning("robot %d: no reading for %.3f s (wall): commanding a stop", self.id,
-                        self.safety.max_reading_age)
+            log.warning("robot %d: %s: commanding a stop", self.id, "the world is gone"
+                        if world_gone else f"no reading for {self.safety.max_reading_age:.3f} s"
+                        " (wall)")
             # Straight to the wheels, past the link's faults and not to the follower: a
             # robot's own stop must not change what the fault draws or the follower see.
             stop = Command(self.last_tick, self.last_t, 0.0, 0.0)
             if self.use_can:
-                payload = encode_can(CanMsg(self.last_tick, self.last_t,
-                                            self.wheel_frames(0.0, 0.0, self.last_t), (0.0, 0.0)))
+                frames = self.can.wheel_frames(0.0, 0.0, self.last_t)  # type: ignore[union-attr]
+                payload = encode_can(CanMsg(self.last_tick, self.last_t, frames, (0.0, 0.0)))
             else:
                 payload = encode_command(CommandMsg(self.last_tick, self.last_t, (stop,),
                                                     (0.0, 0.0)))
             self.cmd_out.send_unfaulted(payload)
             self.stopped_for_silence = True
+            self.halted = True
 
     # --- the run -------------------------------------------------------------------------
 
@@ -349,6 +336,7 @@ class RobotNode:
                 enter(session.declare_subscriber(keys.can_rx(self.id), self._on_data("can_rx")))
             cmd_pub = enter(session.declare_publisher(
                 keys.can_tx(self.id) if self.use_can else keys.command(self.id)))
+            self.cmd_pub, self.session = cmd_pub, session
             enter(cmd_pub.declare_matching_listener(inbox.matching("cmd")))
             name = can_tx_link(self.id) if self.use_can else command_link(self.id)
             self.cmd_out = OutLink(name, cmd_pub, self.counters,
@@ -371,15 +359,23 @@ class RobotNode:
                     inbox.tokens("matched", "unmatched", "follower"), history=True))
                 wanted.add("follower")
             self._wait_for_subscribers(wanted, startup_timeout)
+            if self.can is not None:
+                self.can.arm()  # a robot whose drives are not armed does not join
             # Alive only once the world and the follower hear us: nothing sent is lost.
             enter(session.liveliness().declare_token(keys.alive_robot(self.id)))
             log.info("robot %d alive", self.id)
+            # Left first: the stop begins (under the lock) before any publisher goes.
+            stack.callback(self._halt)
             with self.lock:
                 self.serving = True
                 self.last_heard = time.monotonic()
             self._serve()
-            session.put(keys.stats(self.id),
-                        encode_stats(self.id, self._counters_with_faults(), self.last_error))
+            if self.can is not None:
+                self.can.disarm()
+            self.guard.log.close()
+            session.put(keys.stats(self.id), encode_stats(
+                self.id, self._counters_with_faults(), self.last_error,
+                controller_errors=0 if self.is_head else self.controller.errors))
             if self.ended_by_world:
                 self._wait_for_world_to_go()
 
@@ -427,6 +423,11 @@ class RobotNode:
                                "leader_left"):
                     self.last_heard = time.monotonic()
                 self._handle(*item)
+
+    def _halt(self) -> None:
+        """No callback publishes once this has run (issue 10: undeclared publisher)."""
+        with self.lock:
+            self.done = True
 
     def _counters_with_faults(self) -> dict[str, dict[str, int]]:
         outs = [self.cmd_out] + ([self.lead_out] if self.has_follower else [])

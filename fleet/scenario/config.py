@@ -15,7 +15,6 @@ from fleet.scenario.load import (
     read_document,
     set_dotted,
     theorem1,
-    validate,
 )
 from fleet.scenario.runtime import (
     AUTO_ROUTER_ABOVE,
@@ -38,5 +37,5 @@ __all__ = [
     "ExpressionError", "Feasibility", "NoiseSpec", "RobotSpec", "SafetySpec", "ScenarioConfig",
     "WheelSpec", "WorldSpec", "ZenohSpec", "endpoint_problem", "load_checked", "load_config",
     "parse_config", "parse_number", "parse_set", "read_document", "set_dotted", "theorem1",
-    "validate", "wheel_constraint",
+    "wheel_constraint",
 ]

@@ -7,6 +7,7 @@ All times are on the run's clock (simulated in lockstep), in seconds. Windows ar
 
 from __future__ import annotations
 
+import dataclasses
 import fnmatch
 import math
 import re
@@ -15,6 +16,7 @@ from typing import Annotated, Any, Literal, TypeVar
 
 from msgspec import Meta, Struct
 
+from fleet.driver_faults import DriverFault
 from fleet.scenario import typed
 
 Probability = Annotated[float, Meta(ge=0, le=1)]
@@ -224,12 +226,35 @@ class SensorRule(SensorFaultSpec, kw_only=True):
                                   for k in SensorFaultSpec.__struct_fields__})
 
 
+class DriverRule(_Strict):
+    """A motor-driver fault (fleet.driver_faults): from `at` on, the robot's axis reports
+    the ODrive error `error` (a name of the DBC's Axis_Error table) and drops to IDLE."""
+
+    robot: Annotated[int, Meta(ge=1, extra={"rule": "must be a robot id >= 1"})]
+    at: Annotated[float, Meta(ge=0, extra={"rule": "must be a time >= 0 (s)"})]
+    error: Annotated[str, Meta(extra={
+        "rule": "must be an ODrive error name such as DRV_FAULT"})]
+    axis: Literal["left", "right", "both"] = "both"
+
+    def __post_init__(self) -> None:
+        from fleet.wire.dbc import error_bit  # cantools only when a scenario has driver faults
+
+        try:
+            error_bit(self.error)
+        except ValueError as exc:
+            raise ValueError(f"error: {exc}") from None
+
+    def fault(self) -> DriverFault:
+        return DriverFault(self.robot, float(self.at), self.error, self.axis)
+
+
 class FaultsFile(_Strict):
     """The ``faults`` section. For links and sensors the first matching entry wins."""
 
     links: list[LinkRule] = []
     sensors: list[SensorRule] = []
     processes: list[ProcessFault] = []
+    drivers: list[DriverRule] = []
 
     def __post_init__(self) -> None:
         for i, fault in enumerate(self.processes):
@@ -257,11 +282,13 @@ class FaultPlan:
     links: list[tuple[str, LinkFaultSpec]] = field(default_factory=list)
     sensors: list[tuple[int | str, SensorFaultSpec]] = field(default_factory=list)
     processes: list[ProcessFault] = field(default_factory=list)
+    drivers: list[DriverFault] = field(default_factory=list)  # fleet.driver_faults
 
     @classmethod
     def from_file(cls, faults: FaultsFile) -> FaultPlan:
         return cls([(r.match, r.spec()) for r in faults.links],
-                   [(r.robot, r.spec()) for r in faults.sensors], list(faults.processes))
+                   [(r.robot, r.spec()) for r in faults.sensors], list(faults.processes),
+                   [r.fault() for r in faults.drivers])
 
     @classmethod
     def from_mapping(cls, mapping: Any, where: str, path: str = "faults") -> FaultPlan:
@@ -296,5 +323,6 @@ class FaultPlan:
 
         return {"links": [plain(s, match=p) for p, s in self.links],
                 "sensors": [plain(s, robot=r) for r, s in self.sensors],
-                "processes": [msgspec.to_builtins(p) for p in self.processes]}
+                "processes": [msgspec.to_builtins(p) for p in self.processes],
+                "drivers": [dataclasses.asdict(d) for d in self.drivers]}
 

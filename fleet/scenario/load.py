@@ -11,7 +11,8 @@ import copy
 import dataclasses
 import math
 import re
-from collections.abc import Callable, Collection, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ import yaml
 from fleet.scenario import model, typed
 from fleet.scenario.constraints import wheel_constraint
 from fleet.scenario.errors import ConfigError, got, join_key
-from fleet.scenario.expr import shorten
+from fleet.scenario.expr import parse_number, shorten
 from fleet.scenario.faultspec import FaultPlan, FaultsFile
 from fleet.scenario.runtime import (
     CanSpec,
@@ -140,12 +141,23 @@ def _controller(value: str | model.Controller | None, default: ControllerSpec, k
                 source: str) -> ControllerSpec:
     if value is None:
         return default
-    if isinstance(value, str):
-        value = model.Controller(kind=value)
+    if isinstance(value, str):  # a name, or the shorthand of kind python: 'module:function'
+        value = model.Controller(kind="python", entry=value) if ":" in value \
+            else model.Controller(kind=value)
     params = {**default.params, **value.params}
-    for legacy in ("k1", "k2"):
+    for legacy in ("k1", "k2"):  # the gains of linear and l-psi, before params existed
         if getattr(value, legacy) is not None:
             params[legacy] = getattr(value, legacy)
+    for gain in ("k1", "k2"):
+        if gain in params:
+            try:
+                number = parse_number(params[gain])
+            except ValueError as exc:
+                raise ConfigError(source, f"{key}.params.{gain}", str(exc)) from None
+            if not number > 0:
+                raise ConfigError(source, f"{key}.params.{gain}",
+                                  f"must be > 0, {got(params[gain])}")
+            params[gain] = number
     kind = value.kind if value.kind is not None else default.kind
     entry = value.entry if value.entry is not None else (
         default.entry if kind == default.kind else None)
@@ -291,7 +303,7 @@ def _can(c: model.Can, robots: tuple[RobotSpec, ...], source: str) -> CanSpec:
         if len(set(nodes)) != len(nodes):
             raise ConfigError(source, "can", f"two axes share an ODrive node id: {nodes}")
     return CanSpec(c.enabled, c.watchdog_timeout, c.lag_tau, c.quantum, c.heartbeat_period,
-                   c.log)
+                   c.log, c.arm_timeout)
 
 
 def _faults(f: FaultsFile, n_robots: int, source: str) -> FaultPlan:
@@ -304,21 +316,45 @@ def _faults(f: FaultsFile, n_robots: int, source: str) -> FaultPlan:
         if fault.robot_id is not None and fault.robot_id > n_robots:
             raise ConfigError(source, f"faults.processes[{n}].target",
                               f"no {fault.target} in this scenario (robots 1..{n_robots})")
+    for n, driver in enumerate(plan.drivers):
+        if driver.robot > n_robots:
+            raise ConfigError(source, f"faults.drivers[{n}].robot",
+                              f"no robot {driver.robot} in this scenario (robots 1..{n_robots})")
     return plan
 
 
-def _with_default_kinds(raw: dict[str, Any]) -> dict[str, Any]:
-    """A trajectory mapping without `kind` is the paper's (the tag msgspec needs)."""
+def _plugin_trajectory(value: dict[str, Any], key: str, source: str) -> dict[str, Any]:
+    """A trajectory kind of a plugin: ``python`` (with entry) or an entry point of
+    column_fleet.trajectories. Its keys are its own; the registry builds it in the loading
+    step."""
+    kind = value.get("kind")
+    plugins = sorted(ep.name for ep in entry_points(group="column_fleet.trajectories"))
+    if kind == "python" or kind in plugins:
+        return copy.deepcopy(value)
+    raise ConfigError(source, f"{key}.kind",
+                      f"must be one of {', '.join(model.TRAJECTORY_KINDS)}, an entry point in "
+                      f"column_fleet.trajectories ({', '.join(plugins) or 'none installed'}) "
+                      f"or python with entry: 'module:function', {got(kind)}")
+
+
+def _split_trajectories(raw: dict[str, Any], source: str
+                        ) -> tuple[dict[str, Any], dict[int, dict[str, Any]]]:
+    """A trajectory mapping without `kind` is the paper's (the tag msgspec needs); one of a
+    plugin's kind is taken out of the model and kept as written."""
     robots = raw.get("robots")
     if not isinstance(robots, list):
-        return raw
-    fixed = []
-    for robot in robots:
-        if isinstance(robot, dict) and isinstance(robot.get("trajectory"), dict) \
-                and "kind" not in robot["trajectory"]:
-            robot = {**robot, "trajectory": {"kind": "paper", **robot["trajectory"]}}
+        return raw, {}
+    fixed, plugins = [], {}
+    for n, robot in enumerate(robots):
+        trajectory = robot.get("trajectory") if isinstance(robot, dict) else None
+        if isinstance(trajectory, dict):
+            if "kind" not in trajectory:
+                robot = {**robot, "trajectory": {"kind": "paper", **trajectory}}
+            elif trajectory["kind"] not in model.TRAJECTORY_KINDS:
+                plugins[n] = _plugin_trajectory(trajectory, f"robots[{n}].trajectory", source)
+                robot = {k: v for k, v in robot.items() if k != "trajectory"}
         fixed.append(robot)
-    return {**raw, "robots": fixed}
+    return {**raw, "robots": fixed}, plugins
 
 
 def parse_config(raw: Any, source: str = "<config>", *,
@@ -328,11 +364,17 @@ def parse_config(raw: Any, source: str = "<config>", *,
     if not isinstance(raw, dict):
         raise ConfigError(source, "<top level>", f"must be a mapping of scenario keys, "
                                                  f"{got(raw)}")
-    raw = _with_default_kinds(raw)
-    scenario = typed.convert(raw, model.Scenario, source)
+    model_raw, plugin_trajectories = _split_trajectories(raw, source)
+    scenario = typed.convert(model_raw, model.Scenario, source)
+    if plugin_trajectories and set(plugin_trajectories) != {0}:
+        n = min(set(plugin_trajectories) - {0})
+        raise ConfigError(source, f"robots[{n}].trajectory",
+                          "only the head (robot 1) drives a trajectory")
     defaults = (_controller(scenario.controller, ControllerSpec(), "controller", source),
                 _noise(scenario.noise, NoiseSpec()))
     robots = tuple(_robot(r, n, defaults, source) for n, r in enumerate(scenario.robots))
+    if 0 in plugin_trajectories:
+        robots = (dataclasses.replace(robots[0], trajectory=plugin_trajectories[0]), *robots[1:])
     if scenario.duration < scenario.dt:
         raise ConfigError(source, "duration", f"must be at least one tick "
                                               f"(dt={scenario.dt}), got {scenario.duration}")
@@ -366,33 +408,6 @@ def load_config(path: str | Path, overrides: Mapping[str, Any] | None = None, *,
 # --- the checks that need the layers above -----------------------------------------------
 
 
-def _choice_rule(kind: str, known: Collection[str], what: str) -> str:
-    import difflib
-
-    close = difflib.get_close_matches(kind, list(known), n=1)
-    hint = f" (did you mean {close[0]!r}?)" if close else ""
-    return f"unknown {what}{hint}; known: {', '.join(sorted(known))}, {got(kind)}"
-
-
-def validate(config: ScenarioConfig, *, known_controllers: Collection[str] | None = None,
-             known_worlds: Collection[str] | None = None) -> None:
-    """Names the scenario uses that only the layers above know (the controller and world
-    registries): ConfigError at the first unknown one."""
-    if known_controllers is not None:
-        raw_robots = config.raw.get("robots") or []
-        for n, robot in enumerate(config.robots[1:], start=1):
-            if robot.controller.kind not in known_controllers:
-                own = n < len(raw_robots) and isinstance(raw_robots[n], dict) \
-                    and raw_robots[n].get("controller") is not None
-                raise ConfigError(config.source, f"robots[{n}].controller.kind" if own
-                                  else "controller.kind",
-                                  _choice_rule(robot.controller.kind, known_controllers,
-                                               "controller"))
-    if known_worlds is not None and config.world.kind not in known_worlds:
-        raise ConfigError(config.source, "world.kind",
-                          _choice_rule(config.world.kind, known_worlds, "world"))
-
-
 def theorem1(config: ScenarioConfig, feasibility: FeasibilityFn) -> ScenarioConfig:
     """`config` with Theorem 1 per pair; refused (ConfigError) at the first infeasible pair
     unless `config.allow_infeasible`."""
@@ -414,10 +429,11 @@ def theorem1(config: ScenarioConfig, feasibility: FeasibilityFn) -> ScenarioConf
 def load_checked(path: str | Path, overrides: Mapping[str, Any] | None = None, *,
                  allow_infeasible: bool | None = None,
                  feasibility: FeasibilityFn | None = None,
-                 known_controllers: Collection[str] | None = None,
-                 known_worlds: Collection[str] | None = None) -> ScenarioConfig:
-    """`load_config`, then `validate` against the registries given, then Theorem 1 with
-    the `feasibility` function given (robots.control.theorem1_feasibility)."""
+                 check: Callable[[ScenarioConfig], None] | None = None) -> ScenarioConfig:
+    """`load_config`, then `check` (the layers above: the controller and trajectory
+    registry, which raises ConfigError), then Theorem 1 with the `feasibility` function
+    given (robots.control.theorem1_feasibility)."""
     config = load_config(path, overrides, allow_infeasible=allow_infeasible)
-    validate(config, known_controllers=known_controllers, known_worlds=known_worlds)
+    if check is not None:
+        check(config)
     return config if feasibility is None else theorem1(config, feasibility)

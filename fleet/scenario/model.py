@@ -40,15 +40,16 @@ class Noise(_Strict):
 
 
 class Controller(_Strict):
-    """A follower's controller. `kind` names a registered controller (built-in: paper, sign,
-    linear, l-psi); kind `python` loads `entry`. `params` is for the controller to check;
-    the legacy `k1`, `k2` land in it."""
+    """A follower's controller. `kind` names a registered controller (robots.registry:
+    built-ins, entry points of column_fleet.controllers), or `python` with `entry`
+    (a string "module:function" is short for that). `params` go to its factory; the legacy
+    `k1`, `k2` land in them and must be > 0 there."""
 
     kind: str | None = None
     entry: Entry | None = None
     params: dict[str, Any] = field(default_factory=dict)
-    k1: Positive | None = None
-    k2: Positive | None = None
+    k1: float | None = None
+    k2: float | None = None
 
 
 class Wheels(_Strict):
@@ -150,6 +151,7 @@ class Can(_Strict):
     quantum: NonNegative = 0.0
     heartbeat_period: Positive = 0.1
     log: Literal["candump", "blf"] = "candump"
+    arm_timeout: Positive = 5.0  # s (wall) a robot waits for its axes to report closed loop
 
 
 class Scenario(_Strict):

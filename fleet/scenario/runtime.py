@@ -78,6 +78,7 @@ class CanSpec:
     quantum: float = 0.0  # rev/s, velocity quantisation (0: none)
     heartbeat_period: float = 0.1  # s
     log: str = "candump"  # the run's CAN log: candump (.log) or blf
+    arm_timeout: float = 5.0  # s (wall) a robot waits for its axes to report closed loop
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ import importlib.util
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
+from importlib.metadata import entry_points
 from typing import Any
 
 WORLD_KINDS = ("kinematic", "mujoco")
@@ -84,8 +85,16 @@ def read_world(value: Any) -> WorldSpec:
     if not isinstance(value, Mapping):
         raise WorldSpecError("world", f"must be a mapping such as {{kind: mujoco}}, got {value!r}")
     kind = value.get("kind", "kinematic")
+    plugins = sorted(ep.name for ep in entry_points(group="column_fleet.worlds"))
+    if kind in plugins and kind not in WORLD_KINDS:  # an installed world (fleet/worlds.py)
+        if set(value) - {"kind"}:
+            raise WorldSpecError(f"world.{sorted(set(value) - {'kind'})[0]}",
+                                 f"world {kind!r} is a plugin: only world.kind is read")
+        return WorldSpec(kind)
     if kind not in WORLD_KINDS:
-        raise WorldSpecError("world.kind", f"must be one of {', '.join(WORLD_KINDS)}, "
+        raise WorldSpecError("world.kind", f"must be one of {', '.join(WORLD_KINDS)} or an entry "
+                                           f"point in column_fleet.worlds "
+                                           f"({', '.join(plugins) or 'none installed'}), "
                                            f"got {kind!r}")
     defaults = MujocoSpec()
     allowed = {"kind"} | (set(asdict(defaults)) if kind == "mujoco" else set())

@@ -38,13 +38,16 @@ def tick_percentiles(ends: list[float]) -> dict[str, float] | None:
 
 def status_snapshot(run_id: str, config: ScenarioConfig, tick: int, running: bool,
                     backend: WorldBackend, alive: Set[int], active: Set[int],
-                    stats: WorldStats, counters: LinkCounters) -> dict[str, Any]:
-    """What `fleet status` shows of a live world: the clock and each robot's view."""
+                    stats: WorldStats, counters: LinkCounters,
+                    robot_errors: Mapping[int, str] | None = None) -> dict[str, Any]:
+    """What `fleet status` shows of a live world: the clock and each robot's view (and the
+    error a robot reported itself, e.g. an axis out of closed loop)."""
     links = counters.as_dict()
     robots = {str(robot): {
         "alive": robot in alive, "in_barrier": robot in active,
         "last_command_tick": stats.last_command_tick.get(robot),
         "last_error": stats.last_error.get(robot, ""),
+        "robot_error": (robot_errors or {}).get(robot, ""),
         "links": {name: counts for name, counts in links.items()
                   if name.split("/")[1].split("->")[-1] == str(robot)}}
         for robot in backend.robot_ids}
@@ -62,6 +65,7 @@ def build_summary(*, outcome: str, error: str | None, ticks_done: int, ticks_pla
                   tick_walls: list[float], counters: LinkCounters, sensors: Iterable[OutLink],
                   robot_stats: Mapping[int, dict[str, dict[str, int]]],
                   robot_errors: Mapping[int, str], stats: WorldStats,
+                  controller_errors: Mapping[int, int] | None = None,
                   sensor_faults: Mapping[int, SensorFaults | None],
                   backend: WorldBackend) -> dict[str, Any]:
     """summary.json: the outcome, the link counts of both sides, the world's counters."""
@@ -93,4 +97,6 @@ def build_summary(*, outcome: str, error: str | None, ticks_done: int, ticks_pla
             "wheels": _by_robot(backend.wheel_report()),
         },
         "robot_errors": {str(k): v for k, v in robot_errors.items() if v},
+        # Ticks each robot's controller failed on, and commanded a stop (robots/api.py).
+        "controller_errors": {str(k): v for k, v in sorted((controller_errors or {}).items())},
     }

@@ -102,7 +102,7 @@ CASES = [
          _set("safety", {"max_reading_ag": 1})),
     Case("trajectory-typo", "robots[0].trajectory.vv", "did you mean 'v'",
          _set("robots[0].trajectory", {"kind": "constant", "vv": 1})),
-    Case("controller-kind", "robots[1].controller.kind", "did you mean 'paper'",
+    Case("controller-kind", "robots[1].controller.kind", "unknown controller 'papr'",
          _set("robots[1].controller", "papr")),
     Case("world-kind", "world.kind", "must be one of kinematic", _set("world", {"kind": "unity"})),
     # out of range

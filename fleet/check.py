@@ -22,11 +22,18 @@ from typing import Any
 
 import numpy as np
 
+from fleet.preflight import check_plugins
 from fleet.runfolder.layout import SETTLE_THRESHOLD  # the run summary's level
 from fleet.runfolder.metrics import settling_time as _settling_time
-from fleet.scenario.config import ConfigError, ScenarioConfig, load_config
+from fleet.scenario.config import ConfigError, ScenarioConfig, load_checked
 from robots.api import GuardedLaw
-from robots.control import EQUALITY_RTOL, Feasibility, ellipse_value, formation_errors
+from robots.control import (
+    EQUALITY_RTOL,
+    Feasibility,
+    ellipse_value,
+    formation_errors,
+    theorem1_feasibility,
+)
 from robots.registry import (
     PluginError,
     controller_label,
@@ -128,7 +135,10 @@ class CheckReport:
 
 def _check_pairs(config: ScenarioConfig) -> tuple[list[PairCheck], list[Violation]]:
     pairs, violations = [], []
-    for leader, follower, result in config.feasibility:
+    for i_robot, j_robot in zip(config.robots, config.robots[1:]):
+        leader, follower = i_robot.id, j_robot.id
+        result = theorem1_feasibility(i_robot.a, j_robot.a, j_robot.b,
+                                      j_robot.d)  # type: ignore[arg-type]
         pairs.append(PairCheck(leader, follower,
                                controller_label(config.robot(follower).controller), result))
         if not result.feasible:
@@ -366,7 +376,7 @@ def format_report(report: CheckReport) -> str:
 def run_check(path: str, overrides: dict[str, Any] | None = None) -> tuple[int, str]:
     """Load `path` (an infeasible pair is reported, not refused; any other broken value
     raises ConfigError), check it; returns (0 if no violation else 1, the report's text)."""
-    config = load_config(path, overrides, allow_infeasible=True)
+    config = load_checked(path, overrides, allow_infeasible=True, check=check_plugins)
     try:
         report = check_scenario(config)
     except PluginError as exc:  # unknown or unloadable: the same line as `fleet run` gives

@@ -22,19 +22,7 @@ from fleet.node.session import (
     world_options,
 )
 from fleet.scenario.catalog import CatalogError
-from fleet.scenario.config import ConfigError, ScenarioConfig, load_config
-from robots.registry import PluginError
-
-
-def check_plugins(config: ScenarioConfig) -> None:
-    """Every controller, trajectory and world the scenario names resolves and builds (the
-    scenario model does not know the registry); a failure is a ConfigError of the file."""
-    from robots.registry import check_plugins as check
-
-    try:
-        check(config)
-    except PluginError as exc:
-        raise ConfigError(config.source, exc.key, exc.rule) from exc
+from fleet.scenario.config import ConfigError, ScenarioConfig, load_config, parse_set
 
 # Exit codes, distinct and documented in README.md ("Exit codes"): scripts tell a usage
 # mistake from a broken scenario from a failed run from an interrupted one.
@@ -50,15 +38,7 @@ EXIT_INTERRUPTED = 130  # SIGINT/SIGTERM
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
     """``--set key=value`` pairs; the value is read as YAML (numbers, lists, strings)."""
-    import yaml
-
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ConfigError("--set", item, "expected KEY=VALUE, e.g. robots[1].d=1.5")
-        out[key] = yaml.safe_load(value)
-    return out
+    return parse_set(items)
 
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:
@@ -85,16 +65,17 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     return overrides
 
 
-def _load(args: argparse.Namespace) -> tuple[ScenarioConfig, dict[str, Any]]:
+def _load(args: argparse.Namespace, *, resources: bool = False
+          ) -> tuple[ScenarioConfig, dict[str, Any]]:
+    """The loading step (fleet.preflight): the model, the registry, Theorem 1; with
+    `resources` (fleet run) the resource pre-flight too."""
+    from fleet.preflight import load_scenario
+
     overrides = _overrides(args)
-    config = load_config(args.config, overrides,
-                         allow_infeasible=True if args.allow_infeasible else None)
-    check_plugins(config)
-    for leader, follower, result in config.feasibility:
-        if not result.feasible:
-            logging.getLogger("fleet").warning(
-                "pair %d->%d fails Theorem 1 (%s): running anyway (--allow-infeasible)",
-                leader, follower, result.reason)
+    config = load_scenario(args.config, overrides,
+                           allow_infeasible=True if args.allow_infeasible else None,
+                           resources=resources,
+                           force_resources=getattr(args, "force_resources", False))
     return config, overrides
 
 
@@ -129,7 +110,7 @@ def _die_with_parent() -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     from fleet.launcher import run_fleet
 
-    config, overrides = _load(args)
+    config, overrides = _load(args, resources=True)
     result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
                        allow_infeasible=args.allow_infeasible,
                        show_progress=not args.quiet and sys.stderr.isatty() and not args.json,
@@ -479,6 +460,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--router", action="store_true",
                    help="run a Zenoh router and every process as its client (no peer mesh)")
     p.add_argument("--animate", action="store_true", help="also write figures/column.gif")
+    p.add_argument("--force-resources", action="store_true",
+                   help="start a fleet the resource pre-flight says is too big for this "
+                        "machine")
     p.add_argument("--record", action="store_true",
                    help="record every message to run.mcap (with the run folder's tables)")
     from fleet.mcap.live import DEFAULT_PORT, port_number

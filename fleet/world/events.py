@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -48,13 +47,13 @@ class EventLog(contextlib.AbstractContextManager["EventLog"]):
     def planned_faults(self, plan: FaultPlan) -> None:
         """The run's fault plan as events, so that a figure can shade what was planned."""
         for pattern, spec in plan.links:
-            params = {k: v for k, v in dataclasses.asdict(spec).items()
+            params = {k: v for k, v in spec.as_dict().items()
                       if v not in (0, 0.0, (), None)}
             self.event(0.0, "link_faults", pattern, **params)
             for t_start, t_end in spec.partitions:
                 self.event(t_start, "partition", pattern, t_end=t_end)
         for robot, sensor in plan.sensors:
-            params = {k: v for k, v in dataclasses.asdict(sensor).items()
+            params = {k: v for k, v in sensor.as_dict().items()
                       if v not in (0, 0.0, (), None, (0.0, 0.0, 0.0))}
             self.event(0.0, "sensor_faults", f"robot:{robot}", **params)
         for fault in plan.processes:

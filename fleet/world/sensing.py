@@ -9,7 +9,7 @@ from typing import Any
 
 import zenoh
 
-from fleet.faults import SensorFaults
+from fleet.faults import SensorFaults, build_link, build_sensor
 from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters, OutLink
 from fleet.scenario.config import ScenarioConfig
@@ -25,7 +25,7 @@ class SensorSide:
                  session: zenoh.Session) -> None:
         plan = config.faults
         self.faults: dict[int, SensorFaults | None] = {
-            r: plan.build_sensor(r, config.seed) for r in robot_ids[1:]}
+            r: build_sensor(plan, r, config.seed) for r in robot_ids[1:]}
         self.links: dict[int, OutLink] = {}
         self.matched_at_start: set[int] = set()
         for robot in robot_ids:
@@ -36,7 +36,7 @@ class SensorSide:
                 self.matched_at_start.add(robot)
             name = sensor_link(robot)
             self.links[robot] = OutLink(name, pub, counters,
-                                        plan.build_link(name, config.seed))
+                                        build_link(plan, name, config.seed))
 
     def publish(self, readings: Mapping[int, Reading | None], k: int, t: float,
                 active: Collection[int]) -> None:

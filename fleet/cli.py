@@ -602,9 +602,34 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _check_arguments(args: argparse.Namespace) -> None:
+    """What argparse cannot see: flag values a child process or Zenoh would otherwise refuse
+    with a traceback (a Zenoh config that does not exist, an endpoint that does not parse, a
+    run id that is no key chunk)."""
+    from fleet.scenario.load import endpoint_problem
+    from fleet.wire.contract import Keys
+
+    for flag in ("connect", "listen"):
+        for endpoint in getattr(args, flag, None) or ():
+            problem = endpoint_problem(endpoint, listen=flag == "listen")
+            if problem:
+                raise ConfigError(f"--{flag}", endpoint, problem)
+    for flag in ("zenoh_config", "readings"):
+        path = getattr(args, flag, None)
+        if path and not Path(path).is_file():
+            raise ConfigError(f"--{flag.replace('_', '-')}", str(path), "no such file")
+    run_id = getattr(args, "run_id", None)
+    if run_id is not None:
+        try:
+            Keys(run_id)
+        except ValueError as exc:
+            raise ConfigError("--run-id", run_id, str(exc)) from None
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
+        _check_arguments(args)
         if isinstance(getattr(args, "config", None), str):  # `fleet run paper`: a shipped one
             from fleet.scenario.catalog import resolve_scenario
 
@@ -627,6 +652,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_REFUSED
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
+    except OSError as exc:  # a path the user named: missing, unreadable, unwritable
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
 
 
 if __name__ == "__main__":

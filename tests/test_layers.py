@@ -52,3 +52,15 @@ def test_a_forbidden_import_breaks_its_contract(tmp_path: Path, module: str, lin
     assert result.returncode != 0
     assert contract in result.stdout
     assert f"{module[:-3].replace('/', '.')} ->" in result.stdout
+
+
+def test_every_tool_module_is_named_by_the_contracts() -> None:
+    """A new fleet/*.py (a tool) must be in the contracts' lists, or the foundation could
+    import it unseen: the contracts name tools one by one."""
+    import tomllib
+
+    contracts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]
+    forbidden = set(contracts["contracts"][0]["forbidden_modules"])
+    foundation = {"fleet.faults", "fleet.__init__", "fleet.__main__"}
+    tools = {f"fleet.{p.stem}" for p in (ROOT / "fleet").glob("*.py")} - foundation
+    assert tools <= forbidden, sorted(tools - forbidden)

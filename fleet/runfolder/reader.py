@@ -125,7 +125,8 @@ def as_ids(path: Path, column: str, values: np.ndarray) -> np.ndarray:
     ids = np.rint(values)
     if not np.all(np.isfinite(values)) or np.any(np.abs(ids - values) > 1e-9):
         raise ValueError(f"{path}: column {column!r} must hold integer robot ids")
-    return ids.astype(int)
+    out: np.ndarray = ids.astype(int)
+    return out
 
 
 def read_summary(run_dir: Path, *, strict: bool = False) -> dict[str, Any] | None:

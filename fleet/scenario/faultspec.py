@@ -16,8 +16,8 @@ from typing import Annotated, Any, Literal, TypeVar
 
 from msgspec import Meta, Struct
 
-from fleet.driver_faults import DriverFault
 from fleet.scenario import typed
+from fleet.scenario.driver_faults import DriverFault
 
 Probability = Annotated[float, Meta(ge=0, le=1)]
 Seconds = Annotated[float, Meta(ge=0, extra={"rule": "must be a finite number >= 0 (seconds)"})]
@@ -227,7 +227,7 @@ class SensorRule(SensorFaultSpec, kw_only=True):
 
 
 class DriverRule(_Strict):
-    """A motor-driver fault (fleet.driver_faults): from `at` on, the robot's axis reports
+    """A motor-driver fault (fleet.scenario.driver_faults): from `at` on, the robot's axis reports
     the ODrive error `error` (a name of the DBC's Axis_Error table) and drops to IDLE."""
 
     robot: Annotated[int, Meta(ge=1, extra={"rule": "must be a robot id >= 1"})]
@@ -282,7 +282,7 @@ class FaultPlan:
     links: list[tuple[str, LinkFaultSpec]] = field(default_factory=list)
     sensors: list[tuple[int | str, SensorFaultSpec]] = field(default_factory=list)
     processes: list[ProcessFault] = field(default_factory=list)
-    drivers: list[DriverFault] = field(default_factory=list)  # fleet.driver_faults
+    drivers: list[DriverFault] = field(default_factory=list)  # fleet.scenario.driver_faults
 
     @classmethod
     def from_file(cls, faults: FaultsFile) -> FaultPlan:

@@ -233,7 +233,8 @@ class TruthMsg:
 
 
 def _pack(body: dict[str, Any]) -> bytes:
-    return msgpack.packb({"schema": SCHEMA_VERSION, **body}, use_bin_type=True)
+    packed: bytes = msgpack.packb({"schema": SCHEMA_VERSION, **body}, use_bin_type=True)
+    return packed
 
 
 def encode_sensor(msg: SensorMsg) -> bytes:

@@ -1,0 +1,79 @@
+"""Every subcommand, given a bad path, a bad value or a bad flag, ends in one clear line on
+stderr and its documented exit code (README "Exit codes"), never a traceback; nothing runs."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import pytest
+from fleet_helpers import fleet_cmd
+
+USAGE, CONFIG = 64, 2
+MISSING = "/nonexistent/scenario.yaml"
+EP = "tcp/127.0.0.1:7447"
+
+# (subcommand arguments, expected exit code, a word the one line must contain)
+CASES = [
+    # bad path
+    (["run", MISSING, "--out", "{tmp}/out"], CONFIG, "cannot read"),
+    (["world", MISSING, "--run-id", "x"], CONFIG, "cannot read"),
+    (["robot", MISSING, "--id", "1", "--run-id", "x"], CONFIG, "cannot read"),
+    (["gateway", "paper", "--readings", "/nonexistent.csv", "--run-id", "x"], CONFIG,
+     "--readings"),
+    (["can-bridge", MISSING, "--id", "1", "--run-id", "x", "--interface", "virtual",
+      "--channel", "c"], CONFIG, "cannot read"),
+    (["router", "--zenoh-config", "/nonexistent.json5"], CONFIG, "--zenoh-config"),
+    (["status", "/nonexistent"], CONFIG, "run.json"),
+    (["sweep", MISSING], CONFIG, "cannot read"),
+    (["compare", MISSING, "--controllers", "paper"], CONFIG, "cannot read"),
+    (["check", MISSING], CONFIG, "cannot read"),
+    (["replay", "/nonexistent.mcap"], CONFIG, "/nonexistent.mcap"),
+    (["report", "/nonexistent"], CONFIG, "/nonexistent"),
+    (["view", "--run-id", "x", "--zenoh-config", "/nonexistent.json5"], CONFIG,
+     "--zenoh-config"),
+    (["init", "/proc/nope"], CONFIG, "/proc/nope"),
+    (["run", "no-such-example"], CONFIG, "no-such-example"),
+    # bad value
+    (["run", "paper", "--duration", "-1", "--out", "{tmp}/out"], CONFIG, "duration"),
+    (["world", "paper", "--run-id", "a/b"], CONFIG, "--run-id"),
+    (["robot", "paper", "--id", "99", "--run-id", "x"], CONFIG, "--id"),
+    (["check", "paper", "--set", "dt=(-1)**0.5"], CONFIG, "dt"),
+    (["check", "paper", "--set", "dt=[1"], CONFIG, "--set"),
+    (["router", "--listen", "garbage"], CONFIG, "--listen"),
+    (["status", "--run-id", "x", "--connect", "tcp/127.0.0.1:99999"], CONFIG, "--connect"),
+    (["compare", "paper", "--controllers", "nosuch"], CONFIG, "nosuch"),
+    (["new-controller", "bad name!", "--out", "{tmp}/ctl"], CONFIG, "bad name!"),
+    (["record", "--run-id", "x", "--out", "{tmp}/r.mcap", "--connect", "udp/nowhere"],
+     CONFIG, "--connect"),
+    (["view", "--run-id", "x", "--listen", "tcp/127.0.0.1:0x1"], CONFIG, "--listen"),
+    (["sweep", "paper", "--workers", "zero"], USAGE, "--workers"),
+    (["examples", "--log-level", "loud"], USAGE, "--log-level"),
+]
+# Each subcommand with what it requires, so that the bad flag is what argparse objects to.
+SUBCOMMANDS = [["run", "paper"], ["world", "paper"], ["gateway", "paper", "--readings", "r"],
+               ["robot", "paper", "--id", "1"], ["can-bridge", "paper", "--id", "1"],
+               ["router"], ["status", "d"], ["sweep", "s.yaml"], ["compare", "paper"],
+               ["new-controller", "x"], ["check", "paper"],
+               ["record", "--run-id", "x", "--out", "r.mcap"], ["replay", "r.mcap"],
+               ["report", "d"], ["view", "--run-id", "x"], ["examples"], ["init", "d"]]
+# bad flag: every subcommand
+CASES += [([*args, "--no-such-flag"], USAGE, "--no-such-flag") for args in SUBCOMMANDS]
+
+
+@pytest.mark.parametrize(("args", "code", "word"), CASES,
+                         ids=[" ".join(c[0])[:60] for c in CASES])
+def test_a_bad_input_ends_in_one_line_and_its_exit_code(tmp_path: Path, args: list[str],
+                                                        code: int, word: str) -> None:
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    result = subprocess.run(fleet_cmd(*argv), capture_output=True, text=True, timeout=60,
+                            cwd=tmp_path)
+    assert result.returncode == code, result.stderr
+    assert "Traceback" not in result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    # argparse prints its usage before the one line that says what is wrong
+    message = lines[-1]
+    assert word in message, result.stderr
+    if code != USAGE:
+        assert len(lines) == 1, result.stderr
+    assert not (tmp_path / "out").exists()  # nothing started: no run folder

@@ -262,10 +262,15 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFla
             world_net, robot_net = ["--listen", endpoint], ["--connect", endpoint]
         world_args = ["world", *common, "--out", str(out_dir), *world_net, "--progress",
                       *_zenoh_config_arg(config.zenoh.world_config), *extra_world_args]
-        # How to reach this run while it lives: `fleet status RUN_DIR` reads it.
-        (out_dir / "run.json").write_text(json.dumps(
-            {"run_id": run_id, "endpoint": endpoint, "through_router": through_router,
-             "config": config_path, "started": time.time()}, indent=2))
+        def on_listening() -> None:
+            # How to reach this run while it lives (`fleet status RUN_DIR` reads it), written
+            # once the world listens, so that a client reading it at once can connect.
+            path = out_dir / "run.json"
+            if not path.exists():  # a resumed world listens again: the first one stands
+                path.write_text(json.dumps(
+                    {"run_id": run_id, "endpoint": endpoint, "through_router": through_router,
+                     "config": config_path, "started": time.time()}, indent=2))
+
         world = fleet.start("world", world_args, stdout=subprocess.PIPE)
         if record:
             # Before any robot: the recorder must see tick 0.
@@ -283,7 +288,7 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFla
         for robot in config.robots:
             start_robot(robot.id)
         while True:
-            world_exit = _follow_world(world, on_progress, start_robot, watch)
+            world_exit = _follow_world(world, on_progress, start_robot, watch, on_listening)
             if world_exit == -signal.SIGKILL and world_restarts:
                 fault = world_restarts.pop(0)
                 # The world is the clock: while it is down no simulated time passes, so
@@ -388,7 +393,8 @@ def _start_recorder(fleet: Fleet, run_id: str, path: Path, network: list[str],
 
 
 def _follow_world(world: Child, on_progress: Callable[[int], None],
-                  start_robot: Callable[[int], None], watch: Callable[[], None]) -> int | None:
+                  start_robot: Callable[[int], None], watch: Callable[[], None],
+                  on_listening: Callable[[], None] = lambda: None) -> int | None:
     """Read the world's progress and requests until it exits; returns its exit code.
     `watch` runs every POLL_S and raises `_Abort` to end the run early."""
     lines: queue.SimpleQueue = queue.SimpleQueue()
@@ -407,6 +413,8 @@ def _follow_world(world: Child, on_progress: Callable[[int], None],
                 message = json.loads(line)
             except ValueError:
                 message = {}
+            if message.get("listening"):
+                on_listening()
             if "tick" in message:
                 on_progress(int(message["tick"]))
             if message.get("request") == "start":

@@ -245,6 +245,7 @@ class WorldNode:
                                lambda key, robot, refusal: self.inbox.put(
                                    "claim", key, json.dumps([robot, refusal]).encode())))
             enter(session.liveliness().declare_token(self.keys.alive_world()))
+            self._tell_launcher({"listening": True})  # every declaration is in place
             self.recorder = enter(RunRecorder(self.out_dir, self.config, append=self.resume))
             if self.resume:
                 self._resume_from()

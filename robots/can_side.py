@@ -7,7 +7,7 @@ Loaded only with CAN on: a robot without CAN never imports python-can and cantoo
 from __future__ import annotations
 
 import logging
-from typing import TYPE_CHECKING
+from typing import Any
 
 from fleet.wire.contract import (
     CanMsg,
@@ -19,18 +19,16 @@ from fleet.wire.contract import (
 )
 from robots.can_axis import AxisLifecycle
 
-if TYPE_CHECKING:
-    from robots.node import RobotNode
-
 log = logging.getLogger("fleet.robot")
 
 IDLE_WAIT_S = 1.0  # s of wall time to wait for the axes to report IDLE on the way out
 
 
 class RobotCanSide:
-    """Owned by one `RobotNode`, whose state (counters, inbox, publisher) it uses."""
+    """Owned by one `robots.node.RobotNode`, whose state (counters, inbox, publisher) it uses;
+    typed loosely so that this module does not import the node back (no cycle)."""
 
-    def __init__(self, node: RobotNode) -> None:
+    def __init__(self, node: Any) -> None:
         self.node = node
         self.axes = AxisLifecycle(node.id, node.spec.can_nodes)
         self.axis_errors: dict[int, int] = {}  # node id -> last axis_error of its heartbeat

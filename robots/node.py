@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 
 import zenoh
 
-from fleet.faults import ProcessSchedule
+from fleet.faults import ProcessSchedule, build_link
 from fleet.node.freshness import ReceiveGuard
 from fleet.node.inbox import Inbox
 from fleet.node.links import InLink, LinkCounters, OutLink
@@ -113,7 +113,7 @@ class RobotNode:
         # What this robot hears of its leader goes through the faults of `lead/<i>-><id>`.
         lead_name = lead_link(self.leader, robot_id)
         self.lead_in = InLink(lead_name, None if self.is_head else
-                              config.faults.build_link(lead_name, config.seed))
+                              build_link(config.faults, lead_name, config.seed))
         self.session: zenoh.Session | None = None
         self.can: RobotCanSide | None = None  # the wheels' frames and the axes' lifecycle
         if self.use_can:

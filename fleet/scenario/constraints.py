@@ -14,7 +14,7 @@ T = TypeVar("T")
 
 def ellipse_value(v: T, w: T, a: T, b: T) -> T:
     """Left-hand side of the input constraint (3): v^2/a^2 + w^2/b^2 (<= 1 is admissible)."""
-    return (v / a) ** 2 + (w / b) ** 2  # type: ignore[operator]
+    return (v / a) ** 2 + (w / b) ** 2  # type: ignore[operator,no-any-return]
 
 
 def wheel_constraint(wheel_speed_limit: float, track: float) -> tuple[float, float]:

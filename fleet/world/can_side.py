@@ -8,6 +8,7 @@ from pathlib import Path
 
 import zenoh
 
+from fleet.faults import build_link
 from fleet.node.links import LinkCounters, OutLink
 from fleet.scenario.config import ScenarioConfig
 from fleet.wire.can_codec import FrameError, pack_frame, unpack_frame
@@ -29,7 +30,7 @@ class CanSide:
             name = can_rx_link(robot)
             self.rx[robot] = OutLink(
                 name, stack.enter_context(session.declare_publisher(keys.can_rx(robot))),
-                counters, config.faults.build_link(name, config.seed))
+                counters, build_link(config.faults, name, config.seed))
         self.log = stack.enter_context(open_can_log(
             out_dir, config.can.log, resume, [n for r in config.robots for n in r.can_nodes]))
 

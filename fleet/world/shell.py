@@ -246,6 +246,7 @@ class WorldNode:
                                lambda key, robot, refusal: self.inbox.put(
                                    "claim", key, json.dumps([robot, refusal]).encode())))
             enter(session.liveliness().declare_token(self.keys.alive_world()))
+            self._tell_launcher({"listening": True})  # every declaration is in place
             self.recorder = enter(RunRecorder(self.out_dir, self.config, append=self.resume))
             if self.resume:
                 self._resume_from()
@@ -294,7 +295,7 @@ class WorldNode:
                 self._wait(lambda: set(self.robot_stats) >= reporting, STATS_TIMEOUT_S)
             summary = build_summary(
                 outcome=outcome, error=error, ticks_done=self.ticks_done,
-                ticks_planned=self.config.n_ticks,
+                ticks_planned=self.config.n_ticks, dt=self.config.dt,
                 resumed_at=self.first_tick if self.resume else None, startup=startup,
                 sim_wall=sim_wall, tick_walls=self.tick_walls, counters=self.counters,
                 ends=[*sensors.links.values(), *self.answers.in_links.values()],

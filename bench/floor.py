@@ -201,7 +201,7 @@ def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
             last, last_tick = time.monotonic(), 0
             while not _serve(inbox, done, 0.05):
                 if state["tick"] != last_tick:
-                    last, last_tick = time.monotonic(), state["tick"]
+                    last, last_tick = time.monotonic(), int(state["tick"])
                 elif time.monotonic() - last > STALL_TIMEOUT_S:
                     raise TimeoutError(f"tick {last_tick} stalled for {STALL_TIMEOUT_S:g} s")
             control.put(msgpack.packb({"schema": 1, "kind": "end", "tick": total - 1}))

@@ -100,8 +100,8 @@ def _plain_number(value: Any) -> Any:
 
 _encoder = msgspec.msgpack.Encoder(enc_hook=_plain_number)
 encode = _encoder.encode  # any of the messages above, to msgpack bytes
-_decoders = {cls: msgspec.msgpack.Decoder(cls | _OtherSchema)
-             for cls in (SensorMsg, CommandMsg, CanMsg)}
+_decoders: dict[type, msgspec.msgpack.Decoder[Any]] = {
+    cls: msgspec.msgpack.Decoder(cls | _OtherSchema) for cls in (SensorMsg, CommandMsg, CanMsg)}
 
 
 def _finite_items(items: tuple[tuple[Any, ...], ...]) -> bool:

@@ -30,7 +30,7 @@ from typing import Any, TextIO
 
 import zenoh
 
-from fleet.faults import ProcessSchedule
+from fleet.faults import ProcessSchedule, build_link
 from fleet.node.idclaim import IdAllocator, serve_claims
 from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters
@@ -99,7 +99,7 @@ class WorldNode:
         self.held = {r: Command(-1, -math.inf, 0.0, 0.0) for r in self.robot_ids}
         self.answers = Answers(keys, self.robot_ids, config.clock == "realtime", self.counters,
                                self.stats, self.inbox, self.active,
-                               lambda link: config.faults.build_link(link, config.seed))
+                               lambda link: build_link(config.faults, link, config.seed))
         self.lock = self.answers.lock
         self.guard = WorldGuard(config, keys, list(self.robot_ids))  # issue 15: what is refused
         self.answers.guard, self.answers.held_tick = self.guard, lambda r: self.held[r].tick

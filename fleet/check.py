@@ -152,6 +152,14 @@ def _check_pairs(config: ScenarioConfig) -> tuple[list[PairCheck], list[Violatio
 # --- (b) ---------------------------------------------------------------------------------
 
 
+def head_warnings(config: ScenarioConfig) -> list[str]:
+    """What `fleet check` fails on about the head's own trajectory, for `fleet run` to warn
+    of: the head leaves its ellipse, or outruns its follower's bound."""
+    if len(config.robots) < 2:
+        return []
+    return [v.message for v in _check_head(config)[1]]
+
+
 def _check_head(config: ScenarioConfig) -> tuple[HeadCheck, list[Violation]]:
     head, follower = config.robots[0], config.robots[1]
     trajectory = make_trajectory(head.trajectory)

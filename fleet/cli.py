@@ -111,6 +111,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from fleet.launcher import run_fleet
 
     config, overrides = _load(args, resources=True)
+    from fleet.check import head_warnings
+
+    for warning in head_warnings(config):  # `fleet check` fails on these; a run warns
+        logging.getLogger("fleet").warning("%s", warning)
     result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
                        allow_infeasible=args.allow_infeasible,
                        show_progress=not args.quiet and sys.stderr.isatty() and not args.json,

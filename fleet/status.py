@@ -47,7 +47,8 @@ def format_status(status: dict[str, Any]) -> str:
         return "\n".join(lines)
     lines.append(f"world: tick {world['tick']}/{world['ticks']} (t = {world['t']:g} s, "
                  f"{world['clock']}, {'running' if world['running'] else 'not running'})")
-    lines.append(f"{'robot':>5} {'alive':>5} {'barrier':>7} {'last tick':>9}  links  last error")
+    lines.append(f"{'robot':>5} {'alive':>5} {'barrier':>7} {'last tick':>9}  "
+                 f"links (received/sent)  last error")
     for robot, info in world["robots"].items():
         links = ", ".join(f"{name} {c.get('received', 0)}/{c.get('sent', 0)}"
                           for name, c in info["links"].items())

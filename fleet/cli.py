@@ -1,44 +1,49 @@
-"""The `fleet` command. Argument parsing lives here only; each subcommand calls a typed main."""
+"""The `fleet` command. Argument parsing lives here only; each subcommand's work is a
+function of `fleet.commands`."""
+
 
 from __future__ import annotations
 
 import argparse
-import json
-import logging
-import os
 import sys
 from pathlib import Path
 from typing import Any, NoReturn
 
+# Exit codes, distinct and documented in README.md ("Exit codes"): scripts tell a usage
+# mistake from a broken scenario from a failed run from an interrupted one.
+from fleet.commands import (
+    cmd_can_bridge,
+    cmd_check,
+    cmd_compare,
+    cmd_examples,
+    cmd_gateway,
+    cmd_init,
+    cmd_new_controller,
+    cmd_record,
+    cmd_replay,
+    cmd_report,
+    cmd_robot,
+    cmd_router,
+    cmd_run,
+    cmd_status,
+    cmd_view,
+    cmd_world,
+)
+from fleet.exit_codes import (
+    EXIT_CONFIG,
+    EXIT_INTERRUPTED,
+    EXIT_REFUSED,
+    EXIT_USAGE,
+)
 from fleet.node.idclaim import ClaimRefused
 from fleet.node.logs import LEVELS, level_from
 from fleet.node.logs import configure as configure_logging
 from fleet.node.session import (
-    SessionOptions,
     add_run_id_argument,
     add_zenoh_arguments,
-    options_from_args,
-    robot_options,
-    world_options,
 )
 from fleet.scenario.catalog import CatalogError
-from fleet.scenario.config import ConfigError, ScenarioConfig, load_config, parse_set
-
-# Exit codes, distinct and documented in README.md ("Exit codes"): scripts tell a usage
-# mistake from a broken scenario from a failed run from an interrupted one.
-EXIT_OK = 0
-EXIT_FAILED = 1  # the run failed (a process died, outcome not completed), a check violated
-EXIT_CONFIG = 2  # a bad scenario, path or value: one line naming the file and the key
-EXIT_WORLD = 3  # `fleet world` / `fleet gateway`: the run did not complete
-EXIT_UNREACHABLE = 4  # nobody answered in time (no world, no router, axes never armed)
-EXIT_REFUSED = 5  # --id auto: the world has no id left for this robot
-EXIT_USAGE = 64  # a bad flag or argument (sysexits' EX_USAGE)
-EXIT_INTERRUPTED = 130  # SIGINT/SIGTERM
-
-
-def _parse_set(items: list[str]) -> dict[str, Any]:
-    """``--set key=value`` pairs; the value is read as YAML (numbers, lists, strings)."""
-    return parse_set(items)
+from fleet.scenario.config import ConfigError
 
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:
@@ -57,38 +62,6 @@ def _zenoh_args(p: argparse.ArgumentParser) -> None:
     add_run_id_argument(p)
 
 
-def _overrides(args: argparse.Namespace) -> dict[str, Any]:
-    overrides = _parse_set(args.set)
-    for key in ("seed", "duration", "clock"):
-        if getattr(args, key) is not None:
-            overrides[key] = getattr(args, key)
-    return overrides
-
-
-def _load(args: argparse.Namespace, *, resources: bool = False
-          ) -> tuple[ScenarioConfig, dict[str, Any]]:
-    """The loading step (fleet.preflight): the model, the registry, Theorem 1; with
-    `resources` (fleet run) the resource pre-flight too."""
-    from fleet.preflight import load_scenario
-
-    overrides = _overrides(args)
-    config = load_scenario(args.config, overrides,
-                           allow_infeasible=True if args.allow_infeasible else None,
-                           resources=resources,
-                           force_resources=getattr(args, "force_resources", False))
-    return config, overrides
-
-
-def _session_options(args: argparse.Namespace, config: ScenarioConfig,
-                     own_config: str | None = None) -> SessionOptions:
-    """The CLI's network options, else the scenario's; `own_config` is the process's own
-    Zenoh config in the scenario (its credentials), before the shared one."""
-    z = config.zenoh
-    return options_from_args(args, SessionOptions(
-        mode="peer" if z.mode == "auto" else z.mode, connect=z.connect, listen=z.listen,
-        config_file=own_config or z.config_file))
-
-
 def _robot_id(text: str) -> int | str:
     if text == "auto":
         return text
@@ -96,291 +69,6 @@ def _robot_id(text: str) -> int | str:
         return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected an integer or auto, got {text!r}") from None
-
-
-def _die_with_parent() -> None:
-    """A process started by `fleet run` ends when its parent does: no orphans (Linux)."""
-    from fleet.node.children import die_with_parent
-
-    parent = os.environ.get("FLEET_PARENT_PID")
-    if parent and not die_with_parent(int(parent)):
-        sys.exit(1)
-
-
-def cmd_run(args: argparse.Namespace) -> int:
-    from fleet.launcher import run_fleet
-
-    config, overrides = _load(args, resources=True)
-    from fleet.check import head_warnings
-
-    for warning in head_warnings(config):  # `fleet check` fails on these; a run warns
-        logging.getLogger("fleet").warning("%s", warning)
-    result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
-                       allow_infeasible=args.allow_infeasible,
-                       show_progress=not args.quiet and sys.stderr.isatty() and not args.json,
-                       router=args.router, record=args.record, force=args.force,
-                       live_port=args.live)
-    try:
-        if args.json:  # the summary alone on stdout, for scripts
-            print(json.dumps(result.summary, indent=2))
-            return result.exit_code
-        _report_run(args, result)
-    except KeyboardInterrupt:  # the run and its summary are done: its exit code stands
-        print("interrupted: figures not drawn", file=sys.stderr)
-    return result.exit_code
-
-
-def _report_run(args: argparse.Namespace, result: Any) -> None:
-    figures: list[Path] = []
-    if result.summary is not None and not args.no_figures:
-        from fleet.report import write_figures
-        try:
-            figures = write_figures(result.out_dir)
-            if args.animate:
-                from fleet.animate import write_animation
-
-                figures.append(write_animation(result.out_dir))
-        except (ValueError, FileNotFoundError) as exc:
-            print(f"figures not drawn: {exc}", file=sys.stderr)
-    _print_result(result.out_dir, result.summary, figures)
-    for failure in result.failures:
-        print(f"error: {failure}", file=sys.stderr)
-
-
-def _print_result(out_dir: Path, summary: dict[str, Any] | None, figures: list[Path]) -> None:
-    if summary is None:
-        print(f"run folder: {out_dir} (no summary: the world did not finish)")
-        return
-    print(f"outcome: {summary['outcome']}  ticks: {summary.get('ticks_completed')}/"
-          f"{summary.get('ticks_planned')}  wall: {summary.get('wall_time_s')}")
-    if summary.get("error"):
-        print(f"error:   {summary['error']}")
-    if summary.get("data_refused"):
-        print(f"refused: {summary.get('refused')} {summary.get('invalid_messages')}")
-    print(f"{'pair':>8} {'final E':>12} {'max E>20s':>12} {'max ellipse':>12} {'settle s':>9}")
-    late = (summary.get("ticks_planned") or 0) * summary.get("dt", 0.01) > 20.0
-    for name, pair in summary.get("pairs", {}).items():
-        settle = pair["settling_time_E_below_0.05"]
-        # A run shorter than 20 s has no "after 20 s": n/a, not a misleading 0.
-        after = f"{pair['max_E_after_20s']:12.3e}" if late else f"{'n/a':>12}"
-        print(f"{name:>8} {pair['final_E']:12.3e} {after} "
-              f"{pair['max_ellipse']:12.4f} {settle if settle is not None else '-':>9}")
-    saturations = summary.get("world", {}).get("saturations", {})
-    if any(saturations.values()):
-        print(f"saturated commands (world limit): {saturations}")
-    if any(summary.get("controller_errors", {}).values()):
-        print(f"controller errors (robot commanded a stop): {summary['controller_errors']}")
-    print(f"run folder: {out_dir}")
-    if figures:
-        print(f"figures:    {figures[0].parent}/ ({', '.join(f.name for f in figures)})")
-
-
-def cmd_world(args: argparse.Namespace) -> int:
-    from fleet.world import shell as world_node
-    from fleet.worlds import create_backend
-
-    _die_with_parent()
-    config, _ = _load(args)
-    options = world_options(config.zenoh.world_endpoint,
-                            _session_options(args, config, config.zenoh.world_config))
-    summary = world_node.main(
-        config, run_id=args.run_id, out_dir=Path(args.out), options=options,
-        backend=create_backend(config),
-        progress=sys.stdout if args.progress else None, startup_timeout=args.startup_timeout,
-        resume=args.resume)
-    if summary["outcome"] == "completed":
-        return 0
-    logging.getLogger("fleet.world").error("run %s: %s", summary["outcome"], summary["error"])
-    return 130 if summary["outcome"] == "stopped" else 3
-
-
-def cmd_gateway(args: argparse.Namespace) -> int:
-    import can
-
-    from fleet.world import shell as world_node
-    from fleet.world.gateway import GatewayWorld, ScriptedReadings
-
-    _die_with_parent()
-    config, _ = _load(args)
-    options = world_options(config.zenoh.world_endpoint, _session_options(args, config))
-    bus = None
-    if args.interface:
-        bus = can.Bus(interface=args.interface, channel=args.channel,
-                      **_parse_set(args.bus_option))
-    try:
-        backend = GatewayWorld(config, ScriptedReadings(args.readings), bus)
-        summary = world_node.main(config, run_id=args.run_id, out_dir=Path(args.out),
-                                  options=options, backend=backend,
-                                  startup_timeout=args.startup_timeout)
-    finally:
-        if bus is not None:
-            bus.shutdown()
-    return 0 if summary["outcome"] == "completed" else 3
-
-
-def cmd_robot(args: argparse.Namespace) -> int:
-    from robots import node
-
-    _die_with_parent()
-    config, _ = _load(args)
-    if args.id == "auto":  # fleet.node.idclaim: the world hands out the id
-        from fleet.node.idclaim import claim_over, default_claim_key
-        key = args.claim_key or default_claim_key()
-        args.id = claim_over(robot_options(config.zenoh.world_endpoint, _session_options(
-            args, config)), args.run_id, key, args.startup_timeout)
-        logging.getLogger("fleet.robot").info("claim key %r: robot id %d", key, args.id)
-    if not 1 <= args.id <= len(config.robots):
-        raise ConfigError(args.config, "--id", f"the scenario has robots 1..{len(config.robots)}"
-                                                f", got {args.id}")
-    options = robot_options(config.zenoh.world_endpoint, _session_options(
-        args, config, config.robot(args.id).zenoh_config))
-    node.main(config, args.id, run_id=args.run_id, options=options,
-              startup_timeout=args.startup_timeout)
-    return 0
-
-
-def cmd_report(args: argparse.Namespace) -> int:
-    from fleet.report import write_figures
-
-    run_dir = Path(args.run)
-    try:
-        if run_dir.suffix == ".mcap":
-            from fleet.report import report_from_mcap
-
-            run_dir, figures = report_from_mcap(run_dir)
-            print(f"rebuilt from the recording alone: {run_dir}")
-        else:
-            figures = write_figures(run_dir)
-    except (ValueError, OSError, EOFError) as exc:  # a cut recording, a missing table
-        print(f"error: {args.run}: cannot report: {exc}", file=sys.stderr)
-        return EXIT_CONFIG
-    if args.animate:
-        from fleet.animate import write_animation
-
-        figures.append(write_animation(run_dir))
-    summary_path = run_dir / "summary.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
-    _print_result(run_dir, summary, figures)
-    return 0
-
-
-def cmd_can_bridge(args: argparse.Namespace) -> int:
-    from fleet import can_bridge
-
-    _die_with_parent()
-    config, _ = _load(args)
-    options = robot_options(config.zenoh.world_endpoint, _session_options(args, config))
-    bus_options = _parse_set(args.bus_option)
-    return can_bridge.main(config, args.id, run_id=args.run_id, options=options,
-                           interface=args.interface, channel=args.channel,
-                           bus_options=bus_options, duration=args.bridge_duration)
-
-
-def cmd_router(args: argparse.Namespace) -> int:
-    from fleet import router
-
-    _die_with_parent()
-    listen = tuple(args.listen) or (() if args.zenoh_config else ("tcp/127.0.0.1:7447",))
-    options = SessionOptions("router", tuple(args.connect), listen, args.zenoh_config)
-    return router.main(options, ready=sys.stdout if args.ready else None)
-
-
-def cmd_status(args: argparse.Namespace) -> int:
-    from fleet.status import format_status, query_status, run_info
-
-    run_id, connect = args.run_id, tuple(args.connect)
-    if args.run:
-        info = run_info(Path(args.run))
-        run_id, connect = run_id or info["run_id"], connect or (info["endpoint"],)
-    if not run_id or not connect:
-        print("error: give a run folder, or --run-id and --connect", file=sys.stderr)
-        return EXIT_CONFIG
-    import zenoh
-
-    try:
-        status = query_status(run_id, SessionOptions("client", connect, (), args.zenoh_config),
-                              timeout=args.timeout)
-    except zenoh.ZError as exc:
-        print(f"error: cannot reach run {run_id} at {', '.join(connect)}: {exc}",
-              file=sys.stderr)
-        return 1
-    print(json.dumps(status, indent=2) if args.json else format_status(status))
-    return 0 if status["world"] is not None else 1
-
-
-def cmd_compare(args: argparse.Namespace) -> int:
-    from fleet.compare import format_table, run_compare
-
-    load_config(args.config)  # a broken config fails here, naming the key, before any run
-    out = args.out or Path("runs") / f"compare-{Path(args.config).stem}"
-    try:
-        rows, paths = run_compare(args.config, args.controllers.split(","), Path(out),
-                                  overrides=_parse_set(args.set),
-                                  worlds=args.worlds.split(",") if args.worlds else None)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_CONFIG
-    if args.json:
-        print(json.dumps({"rows": rows, "table": str(paths[0]), "figure": str(paths[1])},
-                         indent=2, default=str))
-    else:
-        print(format_table(rows))
-        print(f"table: {paths[0]}\nfigure: {paths[1]}")
-    return 0 if all("run" in r and r["outcome"] == "completed" for r in rows) else 1
-
-
-def cmd_record(args: argparse.Namespace) -> int:
-    from fleet.mcap import record as mcap_record
-
-    _die_with_parent()
-    return mcap_record.run_from_args(args)
-
-
-def cmd_replay(args: argparse.Namespace) -> int:
-    from fleet.mcap import replay
-
-    _die_with_parent()
-    return replay.run_from_args(args)
-
-
-def cmd_check(args: argparse.Namespace) -> int:
-    from fleet.check import run_check
-
-    code, text = run_check(args.config, _overrides(args))
-    print(json.dumps({"ok": code == 0, "exit_code": code, "report": text}) if args.json
-          else text)
-    return code
-
-
-# --- the package and the viewer: `fleet examples`, `fleet init`, `fleet view` ----------------
-
-
-def cmd_examples(args: argparse.Namespace) -> int:
-    from fleet.scenario.catalog import examples_root, list_examples
-
-    examples = list_examples()
-    width = max((len(name) for name, _ in examples), default=0)
-    for name, description in examples:
-        print(f"{name:<{width}}  {description}")
-    print(f"(in {examples_root()}; run one with `fleet run NAME`, copy them with "
-          "`fleet init DIR`)")
-    return 0
-
-
-def cmd_init(args: argparse.Namespace) -> int:
-    from fleet.scenario.catalog import copy_examples
-
-    written = copy_examples(args.dir)
-    print(f"copied {len(written)} files to {args.dir}/ (try: fleet run "
-          f"{Path(args.dir) / 'paper.yaml'})")
-    return 0
-
-
-def cmd_view(args: argparse.Namespace) -> int:
-    from fleet.mcap import live
-
-    _die_with_parent()
-    return live.run_from_args(args)
 
 
 def _version() -> str:
@@ -406,18 +94,6 @@ def _add_package_commands(sub: Any) -> None:
     p = sub.add_parser("init", help="copy the example scenarios into a folder, to edit")
     p.add_argument("dir", type=Path, help="the folder to copy them into (made if absent)")
     p.set_defaults(func=cmd_init)
-
-
-def cmd_new_controller(args: argparse.Namespace) -> int:
-    from fleet.new_controller import write_skeleton
-
-    try:
-        folder = write_skeleton(args.name, Path(args.out) if args.out else None)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_CONFIG
-    print(f"wrote {folder}/ (pip install -e {folder}; then controller: {args.name})")
-    return 0
 
 
 class _Parser(argparse.ArgumentParser):

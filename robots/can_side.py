@@ -38,12 +38,8 @@ class RobotCanSide:
         wheels = self.node.spec.wheels
         if wheels is None:
             raise ValueError(f"robot {self.node.id}: CAN needs its wheels {{V, L, r}}")
-        from fleet.wire.can_codec import (
-            encode_set_input_vel,
-            pack_frame,
-            rad_s_to_rev_s,
-            wheel_speeds,
-        )
+        from fleet.wire.can_codec import encode_set_input_vel, pack_frame
+        from fleet.wire.wheels import rad_s_to_rev_s, wheel_speeds
 
         omega_l, omega_r = wheel_speeds(v, w, wheels.r, wheels.L)
         left, right = self.node.spec.can_nodes

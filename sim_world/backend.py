@@ -10,9 +10,10 @@ import numpy as np
 
 from fleet.faults import rng_for
 from fleet.scenario.config import RobotSpec, ScenarioConfig
-from fleet.wire.can_codec import rad_s_to_rev_s
 from fleet.wire.contract import Reading
+from fleet.wire.wheels import rad_s_to_rev_s
 from fleet.world.backend import WorldBackend, WorldKind
+from sim_world.drive import DifferentialDrive
 from sim_world.kinematics import (
     formation_errors_truth,
     noisy_measurements,
@@ -20,7 +21,7 @@ from sim_world.kinematics import (
     saturate_to_ellipse,
     unicycle_step,
 )
-from sim_world.motor_driver import DifferentialDrive, DriverConfig, MotorDriver
+from sim_world.motor_driver import DriverConfig, MotorDriver
 
 
 class SimWorld(WorldBackend):

@@ -45,17 +45,11 @@ from fleet.wire.can_codec import (
     INPUT_MODE_VEL_RAMP,
     MAX_NODE_ID,
     MAX_STANDARD_ID,
-    REASON_UNKNOWN_ID,
     WATCHDOG_TIMER_EXPIRED,
     FrameError,
-    body_velocity,
     decode_frame,
     encode_encoder_estimates,
     encode_heartbeat,
-    encode_set_input_vel,
-    rad_s_to_rev_s,
-    rev_s_to_rad_s,
-    wheel_speeds,
 )
 
 # Reasons that exist only at the driver level (decode-level reasons come from FrameError).
@@ -74,7 +68,7 @@ REASON_BAD_LIMITS = "bad_limits"
 TIME_EPS = 1e-9
 
 
-def _check_real(name: str, value: object, *, positive: bool = False, nonneg: bool = False) -> float:
+def check_real(name: str, value: object, *, positive: bool = False, nonneg: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, Real):
         raise ValueError(f"{name} must be a real number, got {value!r}")
     x = float(value)
@@ -135,17 +129,17 @@ class DriverConfig:
         node = self.node_id
         if isinstance(node, bool) or not isinstance(node, int) or not 0 <= node <= MAX_NODE_ID:
             raise ValueError(f"node_id must be an int in 0..{MAX_NODE_ID}, got {node!r}")
-        _check_real("vel_limit_rev_s", self.vel_limit_rev_s, positive=True)
-        _check_real("watchdog_timeout", self.watchdog_timeout, positive=True)
-        _check_real("lag_tau", self.lag_tau, nonneg=True)
-        _check_real("quantum_rev_s", self.quantum_rev_s, nonneg=True)
-        _check_real("heartbeat_period", self.heartbeat_period, positive=True)
-        _check_real("vel_ramp_rate", self.vel_ramp_rate, positive=True)
+        check_real("vel_limit_rev_s", self.vel_limit_rev_s, positive=True)
+        check_real("watchdog_timeout", self.watchdog_timeout, positive=True)
+        check_real("lag_tau", self.lag_tau, nonneg=True)
+        check_real("quantum_rev_s", self.quantum_rev_s, nonneg=True)
+        check_real("heartbeat_period", self.heartbeat_period, positive=True)
+        check_real("vel_ramp_rate", self.vel_ramp_rate, positive=True)
         for at, bit in self.faults:
-            _check_real("faults.at", at)
+            check_real("faults.at", at)
             if isinstance(bit, bool) or not isinstance(bit, int) or not 0 < bit <= 0xFFFFFFFF:
                 raise ValueError(f"faults: error bit must be an int in 1..0xFFFFFFFF, got {bit!r}")
-        if _check_real("reject_factor", self.reject_factor) < 1.0:
+        if check_real("reject_factor", self.reject_factor) < 1.0:
             raise ValueError(f"reject_factor must be >= 1, got {self.reject_factor!r}")
         if self.quantum_rev_s > self.vel_limit_rev_s:
             raise ValueError(
@@ -221,7 +215,7 @@ class MotorDriver:
         watchdog untouched.
         ``msg.timestamp`` is ignored; ``now`` is the time base.
         """
-        now = _check_real("now", now)
+        now = check_real("now", now)
         node = addressed_node(msg)
         if node is not None and node != self.config.node_id:
             self.other_node += 1
@@ -363,8 +357,8 @@ class MotorDriver:
         the quantiser; position integrates the returned value.
         Keep ``dt`` well below ``watchdog_timeout``: a step longer than it always trips.
         """
-        now = _check_real("now", now)
-        dt = _check_real("dt", dt, positive=True)
+        now = check_real("now", now)
+        dt = check_real("dt", dt, positive=True)
         cfg = self.config
         self._strike_faults(now)
         if (
@@ -417,105 +411,3 @@ class MotorDriver:
         return encode_encoder_estimates(
             self.node_id, self.pos_rev, self.applied_rev_s, timestamp=now
         )
-
-
-class DifferentialDrive:
-    """A robot's two wheel axes on one bus, plus the differential-drive kinematics.
-
-    Forward is positive on both wheels. ``handle`` routes a frame to the axis it addresses;
-    frames no axis can own (error frames, 29-bit ids) are counted in ``unrouted``. The
-    ``rejected``/``accepted``/``saturations`` properties aggregate over both axes.
-    """
-
-    def __init__(
-        self, left: MotorDriver, right: MotorDriver, wheel_radius: float, track: float
-    ) -> None:
-        if left.node_id == right.node_id:
-            raise ValueError(f"left and right axes share node_id {left.node_id!r}")
-        self.left = left
-        self.right = right
-        self.wheel_radius = _check_real("wheel_radius", wheel_radius, positive=True)
-        self.track = _check_real("track", track, positive=True)
-        self.unrouted: Counter[str] = Counter()
-        self.other_node = 0
-
-    def handle(self, msg: can.Message, now: float) -> str | None:
-        """Deliver one frame to the addressed axis; None if accepted, else the reason."""
-        node = addressed_node(msg)
-        if node == self.left.node_id:
-            return self.left.handle(msg, now)
-        if node == self.right.node_id:
-            return self.right.handle(msg, now)
-        if node is not None:
-            self.other_node += 1
-            return REASON_OTHER_NODE
-        # addressed_node() is None only for frames decode_frame() refuses; the fallback
-        # reason is defensive.
-        reason = REASON_UNKNOWN_ID
-        try:
-            decode_frame(msg)
-        except FrameError as exc:
-            reason = exc.reason
-        self.unrouted[reason] += 1
-        return reason
-
-    def advance(self, now: float, dt: float) -> tuple[float, float]:
-        """Step both axes; body (v m/s, w rad/s) from the wheel speeds actually applied."""
-        left = rev_s_to_rad_s(self.left.advance(now, dt))
-        right = rev_s_to_rad_s(self.right.advance(now, dt))
-        return body_velocity(left, right, self.wheel_radius, self.track)
-
-    def command_frames(self, v: float, w: float, now: float = 0.0) -> list[can.Message]:
-        """Set_Input_Vel frames (left, right) a controller sends to ask for body (v, w)."""
-        omega_l, omega_r = wheel_speeds(v, w, self.wheel_radius, self.track)
-        return [
-            encode_set_input_vel(self.left.node_id, rad_s_to_rev_s(omega_l), timestamp=now),
-            encode_set_input_vel(self.right.node_id, rad_s_to_rev_s(omega_r), timestamp=now),
-        ]
-
-    def status_frames(self, now: float) -> list[can.Message]:
-        """Heartbeat + encoder estimates of both axes now, due or not.
-
-        For the world's stopped clock (start-up, a restart, the end): no simulated time
-        passes there, so the next cyclic heartbeat would never come; this is the one it
-        would send. It restarts each axis' heartbeat cycle at ``now``.
-        """
-        out: list[can.Message] = []
-        for axis in (self.left, self.right):
-            out.append(axis.heartbeat(now))
-            out.append(axis.encoder_estimates(now))
-        return out
-
-    def due_frames(self, now: float) -> list[can.Message]:
-        """Heartbeat + encoder estimates of each axis whose heartbeat is due at ``now``."""
-        out: list[can.Message] = []
-        for axis in (self.left, self.right):
-            if axis.heartbeat_due(now):
-                out.append(axis.heartbeat(now))
-                out.append(axis.encoder_estimates(now))
-        return out
-
-    @property
-    def rejected(self) -> Counter[str]:
-        """Refusals by reason over both axes and unroutable frames (a fresh Counter)."""
-        return self.unrouted + self.left.rejected + self.right.rejected
-
-    @property
-    def accepted(self) -> int:
-        """Frames acted upon by either axis."""
-        return self.left.accepted + self.right.accepted
-
-    @property
-    def lifecycle(self) -> int:
-        """Lifecycle commands taken by either axis."""
-        return self.left.lifecycle + self.right.lifecycle
-
-    @property
-    def saturations(self) -> int:
-        """Commands clipped to the velocity limit by either axis."""
-        return self.left.saturations + self.right.saturations
-
-    @property
-    def max_wheel_ratio(self) -> float:
-        """Largest |commanded wheel speed| / limit seen so far on either wheel."""
-        return max(self.left.max_command_ratio, self.right.max_command_ratio)

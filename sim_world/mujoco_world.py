@@ -29,13 +29,13 @@ from fleet.wire.can_codec import AXIS_STATE_CLOSED_LOOP_CONTROL
 from fleet.wire.contract import Reading
 from fleet.world.backend import WorldBackend, WorldKind
 from sim_world.backend import _drive
+from sim_world.drive import DifferentialDrive
 from sim_world.kinematics import (
     formation_errors_truth,
     noisy_measurements,
     relative_measurements,
     wrap_angle,
 )
-from sim_world.motor_driver import DifferentialDrive
 from sim_world.mujoco_model import RobotBody, build_mjcf, yaw_quat
 
 TWO_PI = 2.0 * math.pi

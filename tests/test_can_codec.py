@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fleet.wire import can_codec as cc
+from fleet.wire import wheels
 
 NODE = st.integers(min_value=0, max_value=cc.MAX_NODE_ID)
 F64_IN_F32_RANGE = st.floats(
@@ -177,15 +178,15 @@ def test_body_velocity_survives_the_bus(
     v: float, w: float, r: float, track: float, left: int
 ) -> None:
     right = (left + 1) % (cc.MAX_NODE_ID + 1)
-    omega_l, omega_r = cc.wheel_speeds(v, w, r, track)
+    omega_l, omega_r = wheels.wheel_speeds(v, w, r, track)
     frames = [
-        cc.encode_set_input_vel(left, cc.rad_s_to_rev_s(omega_l)),
-        cc.encode_set_input_vel(right, cc.rad_s_to_rev_s(omega_r)),
+        cc.encode_set_input_vel(left, wheels.rad_s_to_rev_s(omega_l)),
+        cc.encode_set_input_vel(right, wheels.rad_s_to_rev_s(omega_r)),
     ]
     got = [_through_wire(f) for f in frames]
     assert [g.node_id for g in got] == [left, right]
-    wl, wr = (cc.rev_s_to_rad_s(g.signals["Input_Vel"]) for g in got)
-    v2, w2 = cc.body_velocity(wl, wr, r, track)
+    wl, wr = (wheels.rev_s_to_rad_s(g.signals["Input_Vel"]) for g in got)
+    v2, w2 = wheels.body_velocity(wl, wr, r, track)
     # Each wheel carries <= 2**-24 relative float32 error; allow 4x for the double maths.
     # Below float32's normal range the absolute subnormal spacing (2**-149 rev/s) rules.
     scale = (abs(omega_l) + abs(omega_r)) * r * 2.0**-22 + 2 * math.pi * r * 2.0**-148
@@ -335,20 +336,20 @@ def test_out_of_range_velocity_is_not_the_codecs_business() -> None:
 
 
 def test_wheel_speeds_formula() -> None:
-    omega_l, omega_r = cc.wheel_speeds(1.0, 2.0, 0.1, 0.5)
+    omega_l, omega_r = wheels.wheel_speeds(1.0, 2.0, 0.1, 0.5)
     assert omega_l == pytest.approx((1.0 - 2.0 * 0.25) / 0.1)
     assert omega_r == pytest.approx((1.0 + 2.0 * 0.25) / 0.1)
-    assert cc.body_velocity(omega_l, omega_r, 0.1, 0.5) == pytest.approx((1.0, 2.0))
-    assert cc.rev_s_to_rad_s(cc.rad_s_to_rev_s(3.0)) == pytest.approx(3.0)
-    assert cc.rev_s_to_rad_s(1.0) == pytest.approx(2 * math.pi)
+    assert wheels.body_velocity(omega_l, omega_r, 0.1, 0.5) == pytest.approx((1.0, 2.0))
+    assert wheels.rev_s_to_rad_s(wheels.rad_s_to_rev_s(3.0)) == pytest.approx(3.0)
+    assert wheels.rev_s_to_rad_s(1.0) == pytest.approx(2 * math.pi)
 
 
 @pytest.mark.parametrize(("r", "track"), [(0.0, 0.5), (-0.1, 0.5), (0.1, 0.0), (math.nan, 0.5)])
 def test_kinematics_reject_bad_geometry(r: float, track: float) -> None:
     with pytest.raises(ValueError, match="wheel_radius|track"):
-        cc.wheel_speeds(1.0, 0.0, r, track)
+        wheels.wheel_speeds(1.0, 0.0, r, track)
     with pytest.raises(ValueError, match="wheel_radius|track"):
-        cc.body_velocity(1.0, 0.0, r, track)
+        wheels.body_velocity(1.0, 0.0, r, track)
 
 
 # -- python-can integration -----------------------------------------------------------------------

@@ -37,13 +37,12 @@ from fleet.wire.can_codec import (
     CMD_GET_ENCODER_ESTIMATES,
     CMD_HEARTBEAT,
     CMD_SET_INPUT_VEL,
-    body_velocity,
     decode_frame,
     encode_heartbeat,
     read_can_log,
-    rev_s_to_rad_s,
     split_id,
 )
+from fleet.wire.wheels import body_velocity, rev_s_to_rad_s
 
 PAPER_CAN = ROOT / "configs" / "paper_can.yaml"
 R, L = 0.1, 0.5  # wheel radius and track of configs/paper_can.yaml

@@ -21,16 +21,13 @@ from hypothesis import strategies as st
 from fleet.node.session import SessionOptions, free_loopback_port, make_config
 from fleet.wire.can_codec import (
     arbitration_id,
-    body_velocity,
     decode_frame,
     encode_set_input_vel,
     pack_frame,
-    rad_s_to_rev_s,
-    rev_s_to_rad_s,
     unpack_frame,
-    wheel_speeds,
 )
 from fleet.wire.contract import CanMsg, Keys, decode_can, encode_can
+from fleet.wire.wheels import body_velocity, rad_s_to_rev_s, rev_s_to_rad_s, wheel_speeds
 
 PAPER_CAN = ROOT / "configs" / "paper_can.yaml"
 FLOAT32_EPS = float(np.finfo(np.float32).eps)

@@ -11,7 +11,9 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from fleet.wire import can_codec as cc
-from sim_world.motor_driver import DifferentialDrive, DriverConfig, MotorDriver, addressed_node
+from fleet.wire import wheels
+from sim_world.drive import DifferentialDrive
+from sim_world.motor_driver import DriverConfig, MotorDriver, addressed_node
 
 LIMIT = 2.0  # rev/s
 
@@ -331,7 +333,7 @@ def test_drive_reproduces_body_velocity_through_the_wire(v: float, w: float) -> 
         assert drive.handle(cc.unpack_frame(cc.pack_frame(msg)), 0.0) is None
     v2, w2 = drive.advance(0.0, 0.01)
     # float32 wheel speeds: error relative to the wheel speeds, not to v or w themselves.
-    omega_l, omega_r = cc.wheel_speeds(v, w, drive.wheel_radius, drive.track)
+    omega_l, omega_r = wheels.wheel_speeds(v, w, drive.wheel_radius, drive.track)
     scale = (abs(omega_l) + abs(omega_r)) * drive.wheel_radius * 2.0**-22 + 1e-40
     assert abs(v2 - v) <= scale
     assert abs(w2 - w) <= scale / drive.track
@@ -341,14 +343,14 @@ def test_drive_reproduces_body_velocity_through_the_wire(v: float, w: float) -> 
 
 def test_drive_saturation_and_ratio() -> None:
     drive = make_drive(limit=1.0)
-    omega = cc.rev_s_to_rad_s(1.5)  # 1.5 rev/s on both wheels: 1.5x the limit
+    omega = wheels.rev_s_to_rad_s(1.5)  # 1.5 rev/s on both wheels: 1.5x the limit
     v = omega * drive.wheel_radius
     for msg in drive.command_frames(v, 0.0):
         assert drive.handle(msg, 0.0) is None
     assert drive.max_wheel_ratio == pytest.approx(1.5, rel=1e-6)
     assert drive.saturations == 2
     v2, w2 = drive.advance(0.0, 0.01)
-    assert v2 == pytest.approx(cc.rev_s_to_rad_s(1.0) * drive.wheel_radius)
+    assert v2 == pytest.approx(wheels.rev_s_to_rad_s(1.0) * drive.wheel_radius)
     assert w2 == pytest.approx(0.0)
 
 

@@ -286,7 +286,7 @@ def _check_arguments(args: argparse.Namespace) -> None:
     """What argparse cannot see: flag values a child process or Zenoh would otherwise refuse
     with a traceback (a Zenoh config that does not exist, an endpoint that does not parse, a
     run id that is no key chunk)."""
-    from fleet.scenario.load import endpoint_problem
+    from fleet.scenario.network import endpoint_problem
     from fleet.wire.contract import Keys
 
     for flag in ("connect", "listen"):

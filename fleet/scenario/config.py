@@ -7,7 +7,6 @@ from fleet.scenario.constraints import wheel_constraint
 from fleet.scenario.errors import ConfigError
 from fleet.scenario.expr import ExpressionError, parse_number
 from fleet.scenario.load import (
-    endpoint_problem,
     load_checked,
     load_config,
     parse_config,
@@ -16,6 +15,7 @@ from fleet.scenario.load import (
     set_dotted,
     theorem1,
 )
+from fleet.scenario.network import endpoint_problem
 from fleet.scenario.runtime import (
     AUTO_ROUTER_ABOVE,
     CLOCKS,

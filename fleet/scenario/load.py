@@ -21,9 +21,10 @@ import yaml
 
 from fleet.scenario import model, typed
 from fleet.scenario.constraints import wheel_constraint
-from fleet.scenario.errors import ConfigError, got, join_key
+from fleet.scenario.errors import ConfigError, got
 from fleet.scenario.expr import parse_number, shorten
 from fleet.scenario.faultspec import FaultPlan, FaultsFile
+from fleet.scenario.network import path_in_scenario, zenoh_spec
 from fleet.scenario.runtime import (
     CanSpec,
     ControllerSpec,
@@ -33,7 +34,6 @@ from fleet.scenario.runtime import (
     SafetySpec,
     ScenarioConfig,
     WheelSpec,
-    ZenohSpec,
 )
 from fleet.scenario.world_spec import WorldSpec, WorldSpecError, read_world
 
@@ -174,65 +174,6 @@ def _noise(value: model.Noise | None, default: NoiseSpec) -> NoiseSpec:
                        for q in ("l", "psi", "beta")))
 
 
-def _path(value: str | None, key: str, source: str) -> str | None:
-    """A file named in the scenario, relative to the scenario's folder: absolute, existing."""
-    if value is None:
-        return None
-    path = (Path(source).parent / value).resolve()
-    if not path.is_file():
-        raise ConfigError(source, key, f"no such file: {path} ({got(value)})")
-    return str(path)
-
-
-_ENDPOINT = re.compile(r"(?P<proto>[a-z][a-z0-9-]*)/(?P<addr>[^#]+)(?:#.*)?")
-_IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "wss")
-
-
-def endpoint_problem(text: str, *, listen: bool = False, ip: bool = False) -> str | None:
-    """Why `text` is not a Zenoh endpoint (``tcp/127.0.0.1:7447``), or None. A listener
-    may ask for port 0 (any free port)."""
-    match = _ENDPOINT.fullmatch(text)
-    if match is None or (ip and match["proto"] not in _IP_PROTOCOLS):
-        return "must look like tcp/127.0.0.1:7447"
-    if match["proto"] not in _IP_PROTOCOLS:
-        return None
-    host, sep, port = match["addr"].rpartition(":")
-    if not sep or not host or not port.isdigit():
-        return f"must be {match['proto']}/<host>:<port>, e.g. tcp/127.0.0.1:7447"
-    low = 0 if listen else 1
-    if not low <= int(port) <= 65535:
-        return f"port must be {low}-65535"
-    return None
-
-
-def _endpoints(value: str | list[str] | None, key: str, source: str, *, listen: bool
-               ) -> tuple[str, ...]:
-    if value is None:
-        return ()
-    items = [value] if isinstance(value, str) else value
-    for n, item in enumerate(items):
-        problem = endpoint_problem(item, listen=listen)
-        if problem:
-            where = key if isinstance(value, str) else join_key(key, n)
-            raise ConfigError(source, where, f"{problem}, {got(item)}")
-    return tuple(items)
-
-
-def _zenoh(z: model.Zenoh, source: str) -> ZenohSpec:
-    if z.world_endpoint is not None:
-        problem = endpoint_problem(z.world_endpoint, ip=True)
-        if problem:
-            raise ConfigError(source, "zenoh.world_endpoint", f"{problem}, "
-                                                              f"{got(z.world_endpoint)}")
-    return ZenohSpec(
-        mode=z.mode, world_endpoint=z.world_endpoint,
-        connect=_endpoints(z.connect, "zenoh.connect", source, listen=False),
-        listen=_endpoints(z.listen, "zenoh.listen", source, listen=True),
-        config_file=_path(z.config_file, "zenoh.config_file", source),
-        router_config=_path(z.router_config, "zenoh.router_config", source),
-        world_config=_path(z.world_config, "zenoh.world_config", source))
-
-
 def _constraint(r: model.Robot, key: str, source: str) -> tuple[float, float]:
     if r.a is not None or r.b is not None:
         if r.a is None or r.b is None:
@@ -285,7 +226,7 @@ def _robot(r: model.Robot, n: int, defaults: tuple[ControllerSpec, NoiseSpec],
         trajectory=trajectory,
         wheels=None if r.wheels is None else WheelSpec(r.wheels.V, r.wheels.L, r.wheels.r),
         can_nodes=_can_nodes(r, key, source),
-        zenoh_config=_path(r.zenoh_config, f"{key}.zenoh_config", source))
+        zenoh_config=path_in_scenario(r.zenoh_config, f"{key}.zenoh_config", source))
 
 
 def _can(c: model.Can, robots: tuple[RobotSpec, ...], source: str) -> CanSpec:
@@ -382,7 +323,7 @@ def parse_config(raw: Any, source: str = "<config>", *,
         source=source, name=scenario.name or Path(source).stem, seed=scenario.seed,
         clock=scenario.clock, dt=scenario.dt, duration=scenario.duration,
         tick_timeout=scenario.tick_timeout, robots=robots,
-        zenoh=_zenoh(scenario.zenoh, source),
+        zenoh=zenoh_spec(scenario.zenoh, source),
         allow_infeasible=scenario.allow_infeasible if allow_infeasible is None
         else allow_infeasible,
         safety=SafetySpec(scenario.safety.max_reading_age, scenario.safety.max_leader_age),

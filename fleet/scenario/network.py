@@ -1,0 +1,70 @@
+"""What a scenario says of the network and of files beside it: Zenoh endpoints that parse
+(port 1-65535), and paths resolved against the scenario's folder that exist."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from fleet.scenario import model
+from fleet.scenario.errors import ConfigError, got, join_key
+from fleet.scenario.runtime import ZenohSpec
+
+
+def path_in_scenario(value: str | None, key: str, source: str) -> str | None:
+    """A file named in the scenario, relative to the scenario's folder: absolute, existing."""
+    if value is None:
+        return None
+    path = (Path(source).parent / value).resolve()
+    if not path.is_file():
+        raise ConfigError(source, key, f"no such file: {path} ({got(value)})")
+    return str(path)
+
+
+_ENDPOINT = re.compile(r"(?P<proto>[a-z][a-z0-9-]*)/(?P<addr>[^#]+)(?:#.*)?")
+_IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "wss")
+
+
+def endpoint_problem(text: str, *, listen: bool = False, ip: bool = False) -> str | None:
+    """Why `text` is not a Zenoh endpoint (``tcp/127.0.0.1:7447``), or None. A listener
+    may ask for port 0 (any free port)."""
+    match = _ENDPOINT.fullmatch(text)
+    if match is None or (ip and match["proto"] not in _IP_PROTOCOLS):
+        return "must look like tcp/127.0.0.1:7447"
+    if match["proto"] not in _IP_PROTOCOLS:
+        return None
+    host, sep, port = match["addr"].rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return f"must be {match['proto']}/<host>:<port>, e.g. tcp/127.0.0.1:7447"
+    low = 0 if listen else 1
+    if not low <= int(port) <= 65535:
+        return f"port must be {low}-65535"
+    return None
+
+
+def _endpoints(value: str | list[str] | None, key: str, source: str, *, listen: bool
+               ) -> tuple[str, ...]:
+    if value is None:
+        return ()
+    items = [value] if isinstance(value, str) else value
+    for n, item in enumerate(items):
+        problem = endpoint_problem(item, listen=listen)
+        if problem:
+            where = key if isinstance(value, str) else join_key(key, n)
+            raise ConfigError(source, where, f"{problem}, {got(item)}")
+    return tuple(items)
+
+
+def zenoh_spec(z: model.Zenoh, source: str) -> ZenohSpec:
+    if z.world_endpoint is not None:
+        problem = endpoint_problem(z.world_endpoint, ip=True)
+        if problem:
+            raise ConfigError(source, "zenoh.world_endpoint", f"{problem}, "
+                                                              f"{got(z.world_endpoint)}")
+    return ZenohSpec(
+        mode=z.mode, world_endpoint=z.world_endpoint,
+        connect=_endpoints(z.connect, "zenoh.connect", source, listen=False),
+        listen=_endpoints(z.listen, "zenoh.listen", source, listen=True),
+        config_file=path_in_scenario(z.config_file, "zenoh.config_file", source),
+        router_config=path_in_scenario(z.router_config, "zenoh.router_config", source),
+        world_config=path_in_scenario(z.world_config, "zenoh.world_config", source))

@@ -135,8 +135,9 @@ def test_a_killed_world_makes_every_robot_command_a_stop_within_its_reading_age(
     for robot in (1, 2, 3):
         text = (out / "logs" / f"robot-{robot}.log").read_text()
         # Lockstep: the robot learns from the world's token, never from wall time (issue 15).
-        match = re.search(r"^(\S+ \S+) fleet.robot WARNING robot \d: (no reading .*|the world "
-                          r"is gone): commanding a stop", text, re.M)
+        # A log line: time, the process, the logger, the level, the message.
+        match = re.search(r"^(\S+ \S+) robot-\d fleet.robot WARNING robot \d: "
+                          r"(no reading .*|the world is gone): commanding a stop", text, re.M)
         assert match, f"robot {robot} never commanded a stop"
         stamp = datetime.strptime(match.group(1), "%Y-%m-%d %H:%M:%S,%f").timestamp()
         # At the latest one reading age after the world's last tick, the robot stops.

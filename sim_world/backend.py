@@ -6,7 +6,6 @@ from collections.abc import Mapping
 from itertools import chain, repeat
 from typing import Any
 
-import can
 import numpy as np
 
 from fleet.faults import rng_for
@@ -14,7 +13,7 @@ from fleet.scenario.config import RobotSpec, ScenarioConfig
 from fleet.wire.contract import Reading
 from fleet.wire.wheels import rad_s_to_rev_s
 from fleet.world.backend import WorldBackend, WorldKind
-from sim_world.drive import DifferentialDrive
+from sim_world.drive import DifferentialDrive, DrivenWorld
 from sim_world.kinematics import (
     formation_errors_truth,
     noisy_measurements,
@@ -25,7 +24,7 @@ from sim_world.kinematics import (
 from sim_world.motor_driver import DriverConfig, MotorDriver
 
 
-class SimWorld(WorldBackend):
+class SimWorld(DrivenWorld, WorldBackend):
     """Integrates (2) for all robots; each follower sees its leader through a noisy sensor."""
 
     def __init__(self, config: ScenarioConfig) -> None:
@@ -81,18 +80,8 @@ class SimWorld(WorldBackend):
         self.poses = unicycle_step(self.poses, v, w, dt)
         return dict(zip(self.robot_ids, zip(v.tolist(), w.tolist())))
 
-    def deliver_frames(self, robot: int, frames: list[can.Message], now: float
-                       ) -> list[str | None]:
-        drive = self.drives[robot]
-        return [drive.handle(frame, now) for frame in frames]
 
-    def driver_frames(self, robot: int, now: float) -> list[can.Message]:
-        return self.drives[robot].due_frames(now)
 
-    def lifecycle_frames(self, robot: int, frames: list[can.Message], now: float
-                         ) -> list[can.Message]:
-        self.deliver_frames(robot, frames, now)
-        return self.drives[robot].status_frames(now)
 
     def wheel_report(self) -> dict[int, dict[str, Any]]:
         return {r: {"max_wheel_speed_over_V": d.max_wheel_ratio,

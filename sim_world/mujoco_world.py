@@ -18,7 +18,6 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-import can
 import mujoco
 import numpy as np
 
@@ -29,7 +28,7 @@ from fleet.wire.can_codec import AXIS_STATE_CLOSED_LOOP_CONTROL
 from fleet.wire.contract import Reading
 from fleet.world.backend import WorldBackend, WorldKind
 from sim_world.backend import _drive
-from sim_world.drive import DifferentialDrive
+from sim_world.drive import DifferentialDrive, DrivenWorld
 from sim_world.kinematics import (
     formation_errors_truth,
     noisy_measurements,
@@ -52,7 +51,7 @@ def robot_body(robot: RobotSpec) -> RobotBody:
                      DEFAULT_WHEEL_RADIUS)
 
 
-class MujocoWorld(WorldBackend):
+class MujocoWorld(DrivenWorld, WorldBackend):
     """N differential drives on one ground plane, stepped `substeps` times per tick."""
 
     def __init__(self, config: ScenarioConfig, spec: MujocoSpec | None = None) -> None:
@@ -267,13 +266,7 @@ class MujocoWorld(WorldBackend):
 
     # --- CAN and reports ----------------------------------------------------------------
 
-    def deliver_frames(self, robot: int, frames: list[can.Message], now: float
-                       ) -> list[str | None]:
-        drive = self.drives[robot]
-        return [drive.handle(frame, now) for frame in frames]
 
-    def driver_frames(self, robot: int, now: float) -> list[can.Message]:
-        return self.drives[robot].due_frames(now)
 
     def saturations(self) -> dict[int, int]:
         if self.drives:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -34,18 +35,24 @@ class CanSide:
         self.log = stack.enter_context(open_can_log(
             out_dir, config.can.log, resume, [n for r in config.robots for n in r.can_nodes]))
 
-    def deliver(self, robot: int, msg: CanMsg, t: float) -> None:
-        """Frames a robot sent, as its motor drivers take them; refusals are counted."""
-        link = can_tx_link(robot)
+    def _unpack(self, robot: int, msg: CanMsg, t: float) -> list[Any]:
+        """A robot's frames as python-can messages, each in the log; a frame that does not
+        unpack is counted as refused (by its reason) and goes no further."""
         frames = []
         for raw in msg.frames:
             try:
                 frame = unpack_frame(raw)
             except FrameError as exc:
-                self.counters.add(link, f"refused_{exc.reason}")
+                self.counters.add(can_tx_link(robot), f"refused_{exc.reason}")
                 continue
             frames.append(frame)
             self.log.robot_frame(robot, frame, t)
+        return frames
+
+    def deliver(self, robot: int, msg: CanMsg, t: float) -> None:
+        """Frames a robot sent, as its motor drivers take them; refusals are counted."""
+        link = can_tx_link(robot)
+        frames = self._unpack(robot, msg, t)
         for reason in self.backend.deliver_frames(robot, frames, t):
             if reason is not None and reason != "other_node":
                 self.counters.add(link, f"refused_{reason}")
@@ -64,17 +71,8 @@ class CanSide:
         """A robot's drive start-up or shutdown frames, outside the tick clock: its drivers
         take them at ``t`` (the end of the last step, which keeps the log's time monotonic)
         and answer at once, as the clock stands and no cyclic heartbeat would come."""
-        link = can_tx_link(robot)
-        frames = []
-        for raw in msg.frames:
-            try:
-                frame = unpack_frame(raw)
-            except FrameError as exc:
-                self.counters.add(link, f"refused_{exc.reason}")
-                continue
-            self.log.robot_frame(robot, frame, t)
-            frames.append(frame)
-        self.counters.add(link, "lifecycle", len(frames))
+        frames = self._unpack(robot, msg, t)
+        self.counters.add(can_tx_link(robot), "lifecycle", len(frames))
         answer = self.backend.lifecycle_frames(robot, frames, t)
         for frame in answer:
             self.log.driver_frame(robot, frame)

@@ -19,7 +19,7 @@ import can
 import zenoh
 
 from fleet.node.links import LinkCounters
-from fleet.node.session import SessionOptions, make_config
+from fleet.node.session import MSGPACK, SessionOptions, make_config
 from fleet.scenario.config import ScenarioConfig
 from fleet.wire.can_codec import (
     CMD_GET_ENCODER_ESTIMATES,
@@ -104,7 +104,8 @@ class CanBridge:
         with contextlib.ExitStack() as stack:
             stack.enter_context(session.declare_subscriber(self.keys.can_tx(self.robot_id),
                                                            self._on_tx))
-            rx = stack.enter_context(session.declare_publisher(self.keys.can_rx(self.robot_id)))
+            rx = stack.enter_context(session.declare_publisher(
+                self.keys.can_rx(self.robot_id), encoding=MSGPACK))
             notifier = can.Notifier(self.bus, [_BusListener(self.inbox)], timeout=0.1)
             stack.callback(notifier.stop)
             log.info("bridging robot %d (nodes %s) to %s", self.robot_id, sorted(self.nodes),

@@ -34,7 +34,7 @@ from fleet.faults import ProcessSchedule, build_link
 from fleet.node.freshness import ReceiveGuard
 from fleet.node.inbox import Inbox
 from fleet.node.links import InLink, LinkCounters, OutLink
-from fleet.node.session import SessionOptions, make_config
+from fleet.node.session import MSGPACK, SessionOptions, make_config
 from fleet.scenario.config import SafetySpec, ScenarioConfig
 from fleet.wire.contract import (
     CanMsg,
@@ -316,7 +316,8 @@ class RobotNode:
         """Mid-run stats carrying last_error: the world shows it in `fleet status`."""
         if self.session is not None:
             self.session.put(self.keys.stats(self.id),
-                             encode_stats(self.id, self.counters.as_dict(), self.last_error))
+                             encode_stats(self.id, self.counters.as_dict(), self.last_error),
+                             encoding=MSGPACK)
 
     def _on_silence(self, world_gone: bool = False) -> None:
         """No message for max_reading_age of wall time (realtime), or the world's token
@@ -359,7 +360,7 @@ class RobotNode:
             if self.use_can:
                 enter(session.declare_subscriber(keys.can_rx(self.id), self._on_data("can_rx")))
             cmd_pub = enter(session.declare_publisher(
-                keys.can_tx(self.id) if self.use_can else keys.command(self.id)))
+                keys.can_tx(self.id) if self.use_can else keys.command(self.id), encoding=MSGPACK))
             self.cmd_pub, self.session = cmd_pub, session
             enter(cmd_pub.declare_matching_listener(inbox.matching("cmd")))
             name = can_tx_link(self.id) if self.use_can else command_link(self.id)
@@ -393,7 +394,8 @@ class RobotNode:
             self.guard.log.close()
             session.put(keys.stats(self.id), encode_stats(
                 self.id, self._counters_with_faults(), self.last_error,
-                controller_errors=0 if self.is_head else self.controller.errors))
+                controller_errors=0 if self.is_head else self.controller.errors),
+                encoding=MSGPACK)
             if self.ended_by_world:
                 self._wait_for_world_to_go()
 

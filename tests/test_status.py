@@ -65,3 +65,38 @@ def test_status_of_a_run_that_is_not_there(tmp_path: Path) -> None:
                        "tcp/127.0.0.1:9", "--timeout", "0.2")
     assert result.returncode == 1
     assert "cannot reach run nothing-here at tcp/127.0.0.1:9" in result.stderr
+
+
+def test_every_payload_says_its_encoding(tmp_path: Path) -> None:
+    """A client the project did not write (a plain zenoh-python subscriber) is told what each
+    payload is: msgpack for the data, JSON for the status reply (docs/contract.md)."""
+    import zenoh
+
+    from fleet.node.session import make_config
+
+    out = tmp_path / "live"
+    parent = start_run(PAPER, out, "--duration", "600")
+    try:
+        wait_for_ticks(out, 500)
+        info = run_info(out)
+        options = SessionOptions("client", (info["endpoint"],))
+        seen: dict[str, set[str]] = {}
+        with zenoh.open(make_config(options)) as session:
+            def on_sample(sample: zenoh.Sample) -> None:
+                kind = str(sample.key_expr).split("/", 2)[2].rsplit("/", 1)[0]
+                seen.setdefault(kind, set()).add(str(sample.encoding))
+            subscriber = session.declare_subscriber(f"fleet/{info['run_id']}/**", on_sample)
+            deadline = time.monotonic() + 20.0
+            while not {"world/sensor", "robot/2", "world"} <= seen.keys():
+                assert time.monotonic() < deadline, sorted(seen)
+                time.sleep(0.05)
+            replies = list(session.get(f"fleet/{info['run_id']}/world/status", timeout=5.0))
+            subscriber.undeclare()
+        assert seen["world/sensor"] == {"application/msgpack"}
+        assert seen["robot/2"] == {"application/msgpack"}  # robot/2/cmd
+        assert seen["world"] == {"application/msgpack"}  # world/truth
+        assert replies and str(replies[0].ok.encoding) == "application/json"
+        parent.send_signal(signal.SIGINT)
+        parent.wait(timeout=20)
+    finally:
+        kill_all([parent.pid, *children_of(parent.pid)])

@@ -21,7 +21,7 @@ from collections.abc import Callable, Sequence
 
 import zenoh
 
-from fleet.node.session import SessionOptions, make_config
+from fleet.node.session import JSON, SessionOptions, make_config
 from fleet.wire.contract import Keys
 
 QUERY_TIMEOUT_S = 2.0  # one get, once the world is seen
@@ -86,7 +86,7 @@ def serve_claims(session: zenoh.Session, keys: Keys, allocator: IdAllocator,
             return
         if is_new:
             on_claim(key, robot, "")
-        query.reply(claim_key_expr(keys), json.dumps({"id": robot}))
+        query.reply(claim_key_expr(keys), json.dumps({"id": robot}), encoding=JSON)
     return session.declare_queryable(claim_key_expr(keys), answer)
 
 

@@ -95,7 +95,7 @@ class LocalQuery:
     def __init__(self, key: str, replies: list[tuple[str, bytes]]) -> None:
         self.key_expr, self._replies = key, replies
 
-    def reply(self, key: str, payload: bytes | str) -> None:
+    def reply(self, key: str, payload: bytes | str, **_options: Any) -> None:
         self._replies.append((key, payload.encode() if isinstance(payload, str) else payload))
 
 

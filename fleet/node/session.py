@@ -30,6 +30,10 @@ class SessionOptions:
 
 
 ZENOH_MODES = ("peer", "client")
+# Every payload says what it is (docs/contract.md): the data messages are msgpack maps, the
+# status and id-claim replies JSON, so that a client the project did not write can decode.
+MSGPACK = zenoh.Encoding("application/msgpack")
+JSON = zenoh.Encoding.APPLICATION_JSON
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:

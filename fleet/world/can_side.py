@@ -11,6 +11,7 @@ import zenoh
 
 from fleet.faults import build_link
 from fleet.node.links import LinkCounters, OutLink
+from fleet.node.session import MSGPACK
 from fleet.scenario.config import ScenarioConfig
 from fleet.wire.can_codec import FrameError, pack_frame, unpack_frame
 from fleet.wire.contract import CanMsg, Keys, can_rx_link, can_tx_link, encode_can
@@ -30,7 +31,8 @@ class CanSide:
         for robot in backend.robot_ids:
             name = can_rx_link(robot)
             self.rx[robot] = OutLink(
-                name, stack.enter_context(session.declare_publisher(keys.can_rx(robot))),
+                name, stack.enter_context(session.declare_publisher(keys.can_rx(robot),
+                                                                    encoding=MSGPACK)),
                 counters, build_link(config.faults, name, config.seed))
         self.log = stack.enter_context(open_can_log(
             out_dir, config.can.log, resume, [n for r in config.robots for n in r.can_nodes]))

@@ -12,6 +12,7 @@ import zenoh
 from fleet.faults import SensorFaults, build_link, build_sensor
 from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters, OutLink
+from fleet.node.session import MSGPACK
 from fleet.scenario.config import ScenarioConfig
 from fleet.wire.contract import Keys, Reading, SensorMsg, encode_sensor, sensor_link
 
@@ -29,7 +30,8 @@ class SensorSide:
         self.links: dict[int, OutLink] = {}
         self.matched_at_start: set[int] = set()
         for robot in robot_ids:
-            pub = stack.enter_context(session.declare_publisher(keys.sensor(robot)))
+            pub = stack.enter_context(session.declare_publisher(keys.sensor(robot),
+                                                                encoding=MSGPACK))
             stack.enter_context(pub.declare_matching_listener(inbox.matching(str(robot))))
             status: Any = pub.matching_status  # a MatchingStatus; the stubs say bool
             if status.matching:

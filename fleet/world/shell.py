@@ -34,7 +34,7 @@ from fleet.faults import ProcessSchedule, build_link
 from fleet.node.idclaim import IdAllocator, serve_claims
 from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters
-from fleet.node.session import SessionOptions, make_config
+from fleet.node.session import JSON, MSGPACK, SessionOptions, make_config
 from fleet.runfolder.writer import RunRecorder, last_recorded_tick
 from fleet.scenario.config import ScenarioConfig
 from fleet.scenario.constraints import ellipse_value
@@ -211,7 +211,7 @@ class WorldNode:
             payload = json.dumps(self.status())
         except RuntimeError:  # a dict changed size under us: the next query gets it
             payload = json.dumps({"run_id": self.keys.run_id, "busy": True})
-        query.reply(self.keys.status(), payload)
+        query.reply(self.keys.status(), payload, encoding=JSON)
 
     def _tell_launcher(self, message: dict[str, Any]) -> None:
         if self.progress is not None:
@@ -239,8 +239,8 @@ class WorldNode:
             sensors = SensorSide(self.config, self.robot_ids, self.keys, self.counters,
                                  self.inbox, stack, session)
             self.matched |= sensors.matched_at_start
-            control = enter(session.declare_publisher(self.keys.control()))
-            self.truth = enter(session.declare_publisher(self.keys.truth()))
+            control = enter(session.declare_publisher(self.keys.control(), encoding=MSGPACK))
+            self.truth = enter(session.declare_publisher(self.keys.truth(), encoding=MSGPACK))
             enter(session.declare_queryable(self.keys.status(), self._on_status_query))
             enter(serve_claims(session, self.keys, IdAllocator(self.robot_ids),
                                lambda key, robot, refusal: self.inbox.put(

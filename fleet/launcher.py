@@ -309,7 +309,8 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFla
     finally:
         bar.close()
         fleet.stop()
-    result = _close(out_dir, config, fleet, world, scheduled, abort)
+    result = _close(out_dir, config, fleet, world, scheduled, abort,
+                    signalled=stop.signal is not None)
     if recorder is not None:
         # After the summary is final: the recording holds the run folder as it stays.
         from fleet.mcap.foxglove_file import finish_recording
@@ -319,7 +320,8 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFla
 
 
 def _close(out_dir: Path, config: ScenarioConfig, fleet: Fleet, world: Child | None,
-           scheduled: set[str], abort: _Abort | None) -> RunResult:
+           scheduled: set[str], abort: _Abort | None, *, signalled: bool = False
+           ) -> RunResult:
     """The summary the run leaves, whatever ended it, and an exit code that agrees with it:
     0 completed (every process fine), 130 stopped by a signal, 1 anything else."""
     summary = read_summary(out_dir)
@@ -332,7 +334,9 @@ def _close(out_dir: Path, config: ScenarioConfig, fleet: Fleet, world: Child | N
                                           f"{describe_exit(world.process.returncode)} and "
                                           f"wrote no summary (log: {world.log_path})")
     final = outcome if summary is None else summary.get("outcome")
-    failures = fleet.failures(scheduled, stopped=final == "stopped")
+    # A child that the user's SIGINT ended (130) after the world completed is no failure:
+    # the run's outcome stands, and the exit code agrees with it.
+    failures = fleet.failures(scheduled, stopped=final == "stopped" or signalled)
     if summary is None and final not in ("stopped", "startup_failed"):
         failures.insert(0, error)  # (a start-up failure names its process in the list)
     elif summary is not None and final not in ("completed", "stopped"):

@@ -95,7 +95,9 @@ def test_ctrl_c_at_random_moments_always_leaves_a_summary_that_agrees(tmp_path: 
         assert "Traceback" not in stderr, f"{where}: {stderr[-1500:]}"
         assert not any(is_running(p) for p in pids), where
         if not out.exists():  # interrupted before the launcher claimed its folder
-            assert proc.returncode == 130, where
+            # 130 from our handler, or -SIGINT when the signal came while the interpreter was
+            # still starting (a loaded machine can take 0.3 s): nothing of ours ran either way.
+            assert proc.returncode in (130, -signal.SIGINT), where
             continue
         summary = json.loads((out / "summary.json").read_text())
         assert summary["exit_code"] == proc.returncode, where

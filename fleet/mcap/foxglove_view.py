@@ -31,7 +31,7 @@ from typing import Any
 from foxglove import messages as fg
 
 from fleet.wire import can_codec
-from fleet.wire.contract import TruthMsg
+from fleet.wire.truth_msg import TruthMsg
 
 WORLD_FRAME = "world"
 ELLIPSE_FRAME = "ellipses"

@@ -35,7 +35,7 @@ from fleet.node.session import (
 )
 from fleet.node.stop import install_stop_handlers
 from fleet.wire.contract import ControlMsg, Keys, MessageError, decode_can, decode_control
-from fleet.wire.contract import decode_truth as decode_truth_msg
+from fleet.wire.truth_msg import decode_truth as decode_truth_msg
 
 log = logging.getLogger("fleet.mcap.live")
 

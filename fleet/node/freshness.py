@@ -14,7 +14,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from fleet.node.ratelog import RateLimitedLog
-from fleet.wire.contract import MessageError, clock_rule, envelope_rule, replace_rule
+from fleet.wire.contract import MessageError
+from fleet.wire.rules import clock_rule, envelope_rule, replace_rule
 
 if TYPE_CHECKING:  # for the annotations only
     from fleet.scenario.config import ScenarioConfig

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, NamedTuple, NoReturn
+from typing import Any, NoReturn
 
 import msgpack
 
@@ -165,43 +165,6 @@ class ControlMsg:
     tick: int
 
 
-class TruthRobot(NamedTuple):
-    """One robot in a `TruthMsg`: its pose at t, the command the world applied over the tick,
-    the command as the robot sent it (None: none arrived), and its limits (a, b) and d."""
-
-    robot: int
-    x: float
-    y: float
-    theta: float
-    v: float
-    w: float
-    sent: tuple[float, float] | None
-    a: float
-    b: float
-    d: float  # the desired distance behind its leader (0 for the head)
-
-
-class TruthError(NamedTuple):
-    """The ground-truth formation error (x_ij, y_ij) of one leader -> follower pair at t."""
-
-    leader: int
-    follower: int
-    x_err: float
-    y_err: float
-
-
-@dataclass(frozen=True)
-class TruthMsg:
-    """World -> observers, once per tick: what only a world with ground truth knows. Nothing
-    in the control loop reads it; the recorder and the live viewer draw it."""
-
-    tick: int
-    t: float
-    robots: tuple[TruthRobot, ...]
-    errors: tuple[TruthError, ...]
-    events: tuple[str, ...] = ()  # events.jsonl lines written since the previous tick
-
-
 def _pack(body: dict[str, Any]) -> bytes:
     packed: bytes = msgpack.packb({"schema": SCHEMA_VERSION, **body}, use_bin_type=True)
     return packed
@@ -263,44 +226,6 @@ def _flag(topic: str, body: dict[str, Any], field: str) -> bool:
     if type(value) is not bool:
         raise MessageError(topic, field, f"expected true or false, got {quote(value)}")
     return value
-
-
-def encode_truth(msg: TruthMsg) -> bytes:
-    return _pack({"tick": msg.tick, "t": msg.t,
-                  "robots": [[r.robot, r.x, r.y, r.theta, r.v, r.w,
-                              None if r.sent is None else list(r.sent), r.a, r.b, r.d]
-                             for r in msg.robots],
-                  "errors": [list(e) for e in msg.errors], "events": list(msg.events)})
-
-
-def decode_truth(topic: str, payload: bytes) -> TruthMsg:
-    body = _unpack(topic, payload)
-    robots = []
-    for n, item in enumerate(_items(topic, body, "robots", 10)):
-        where = f"robots[{n}]"
-        sent = item[6]
-        if sent is not None:
-            if not isinstance(sent, list) or len(sent) != 2:
-                raise MessageError(topic, f"{where}[6]", f"expected [v, w] or nil, got {sent!r}")
-            sent = (_finite(topic, sent[0], f"{where}[6][0]"),
-                    _finite(topic, sent[1], f"{where}[6][1]"))
-        x, y, theta, v, w = (_finite(topic, item[i], f"{where}[{i}]") for i in range(1, 6))
-        a, b, d = (_finite(topic, item[i], f"{where}[{i}]") for i in range(7, 10))
-        robots.append(TruthRobot(_int(topic, item[0], f"{where}[0]"), x, y, theta, v, w,
-                                 sent, a, b, d))
-    errors = []
-    for n, item in enumerate(_items(topic, body, "errors", 4)):
-        where = f"errors[{n}]"
-        errors.append(TruthError(_int(topic, item[0], f"{where}[0]"),
-                                 _int(topic, item[1], f"{where}[1]"),
-                                 _finite(topic, item[2], f"{where}[2]"),
-                                 _finite(topic, item[3], f"{where}[3]")))
-    events = body.get("events", [])
-    if not isinstance(events, list) or len(events) > MAX_ITEMS or not all(
-            isinstance(e, str) for e in events):
-        raise MessageError(topic, "events", f"expected at most {MAX_ITEMS} strings")
-    return TruthMsg(_int(topic, body.get("tick"), "tick"), _finite(topic, body.get("t"), "t"),
-                    tuple(robots), tuple(errors), tuple(events))
 
 
 def encode_control(msg: ControlMsg) -> bytes:
@@ -440,60 +365,6 @@ def decode_stats(topic: str, payload: bytes, robot: int) -> tuple[dict[str, dict
     if not isinstance(last_error, str):
         raise MessageError(topic, "last_error", f"expected a string, got {quote(last_error)}")
     return links, last_error[:4 * QUOTE_CHARS]
-
-
-# --- freshness: an item's tick and t against its message and the receiver's clock -------
-#
-# Pure rules (issue 15): a receiver keeps the item with the largest t, so one item with
-# t = 1e300 would win forever. Each returns the rule broken, or None.
-
-
-def time_rule(tick: int, t: float, dt: float) -> str | None:
-    """Every t on the wire is its tick's time, tick * dt (both clocks tick on this grid)."""
-    if abs(t - tick * dt) > T_EPS * max(1.0, abs(t)):
-        return f"t {quote(t)} is not tick {tick} x dt {dt:g}"
-    return None
-
-
-def item_rule(tick: int, t: float, envelope_tick: int, dt: float, window: int) -> str | None:
-    """An item rides in the envelope of the tick it is delivered at: never after it, never
-    before it by more than the reorder window (the largest delay the link's faults add)."""
-    broken = time_rule(tick, t, dt)
-    if broken is None and tick > envelope_tick:
-        broken = f"item of tick {tick} in the message of the earlier tick {envelope_tick}"
-    if broken is None and tick < envelope_tick - window:
-        broken = (f"item of tick {tick} is older than its message's tick {envelope_tick} by "
-                  f"more than the reorder window of {window} ticks")
-    return broken
-
-
-def clock_rule(tick: int, clock: int | None, ahead: int) -> str | None:
-    """A message's tick against the receiver's clock (the newest tick it knows of): never
-    ahead of it by more than `ahead` ticks."""
-    if clock is not None and tick > clock + ahead:
-        return f"tick {tick} is ahead of the receiver's tick {clock} by more than {ahead}"
-    return None
-
-
-def replace_rule(tick: int, held_tick: int, window: int) -> str | None:
-    """An item older than the one it would replace by more than the window is no reordered
-    copy: it is refused, not silently ignored."""
-    if held_tick >= 0 and tick < held_tick - window:
-        return (f"item of tick {tick} is older than the held item of tick {held_tick} by "
-                f"more than the reorder window of {window} ticks")
-    return None
-
-
-def envelope_rule(tick: int, t: float, items: tuple[Any, ...], dt: float, window: int,
-                  clock: int | None, ahead: int) -> str | None:
-    """All of the above for one message: its envelope, then each of its items."""
-    broken = time_rule(tick, t, dt) or clock_rule(tick, clock, ahead)
-    for n, item in enumerate(items):
-        if broken is not None:
-            break
-        rule = item_rule(item.tick, item.t, tick, dt, window)
-        broken = None if rule is None else f"item {n}: {rule}"
-    return broken
 
 
 def decode_controller_errors(topic: str, payload: bytes) -> int:

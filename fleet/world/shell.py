@@ -45,16 +45,16 @@ from fleet.wire.contract import (
     Keys,
     MessageError,
     decode_can,
-    decode_controller_errors,
     encode_control,
-    encode_truth,
     newest,
 )
+from fleet.wire.truth_msg import encode_truth
 from fleet.world.answers import Answer, Answers
 from fleet.world.backend import WorldBackend
 from fleet.world.can_side import CanSide
 from fleet.world.events import EventLog
 from fleet.world.guard import RouterLost, RouterWatch, WorldGuard
+from fleet.world.reports import RobotReports
 from fleet.world.sensing import SensorSide
 from fleet.world.summary import WorldStats, build_summary, status_snapshot
 from fleet.world.truth import truth_message
@@ -89,10 +89,6 @@ class WorldNode:
         self.alive: set[int] = set()
         self.matched: set[int] = set()
         self.active: set[int] = set(self.robot_ids)  # robots in the lockstep barrier
-        self.robot_stats: dict[int, dict[str, dict[str, int]]] = {}
-        self.robot_errors: dict[int, str] = {}
-        self.refused: dict[int, str] = {}  # robots that gave up before joining (their error)
-        self.controller_errors: dict[int, int] = {}  # ticks each robot's controller failed
         self.lost: dict[int, str] = {}  # unscheduled robot deaths, until they rejoin
         self.rejoined: list[dict[str, Any]] = []  # lost robots that came back
         self.ticks_done = self.first_tick = 0  # ticks_done counts from tick 0
@@ -103,6 +99,7 @@ class WorldNode:
         self.lock = self.answers.lock
         self.guard = WorldGuard(config, keys, list(self.robot_ids))  # issue 15: what is refused
         self.answers.guard, self.answers.held_tick = self.guard, lambda r: self.held[r].tick
+        self.reports = RobotReports(self.guard)
         self.tick_walls: list[float] = []  # perf_counter at the end of every tick
         self.can: CanSide | None = None
 
@@ -126,14 +123,8 @@ class WorldNode:
                               f"robot:{robot}" if robot else "world", claim_key=key,
                               **({"refusal": refusal} if refusal else {}))
         elif kind == "stats":
-            got = self.guard.stats(key, payload)  # identity from the key, else refused
-            if got is not None:
-                robot, links, last_error = got
-                self.robot_stats[robot], self.robot_errors[robot] = links, last_error
-                with contextlib.suppress(MessageError):
-                    self.controller_errors[robot] = decode_controller_errors(key, payload)
-                if last_error and robot not in self.alive and not self.answers.running:
-                    self.refused[robot] = last_error  # e.g. its axes never reached closed loop
+            self.reports.take(key, payload, lambda robot: robot not in self.alive
+                              and not self.answers.running)
         elif kind == "lifecycle" and self.can is not None:
             try:
                 robot = self.keys.robot_of(key)
@@ -204,7 +195,7 @@ class WorldNode:
         """A snapshot for `fleet status` (read from Zenoh's thread: copies only)."""
         return status_snapshot(self.keys.run_id, self.config, self.answers.tick,
                                self.answers.running, self.backend, self.alive, self.active,
-                               self.stats, self.counters, self.robot_errors)
+                               self.stats, self.counters, self.reports.errors)
 
     def _on_status_query(self, query: zenoh.Query) -> None:
         try:
@@ -257,16 +248,17 @@ class WorldNode:
             t0 = time.monotonic()
             if not self._wait_serving_drivers(
                     lambda: (self.alive >= everyone and self.matched >= everyone)
-                    or bool(self.refused), startup_timeout):
+                    or bool(self.reports.refused), startup_timeout):
                 raise TimeoutError(
                     f"robots not alive after {startup_timeout:g} s: "
                     f"missing {sorted(everyone - self.alive)}, "
                     f"not subscribed {sorted(everyone - self.matched)}")
             startup = time.monotonic() - t0
             outcome, error = "completed", None
-            if self.refused:
+            if self.reports.refused:
                 outcome = "start_failed"
-                error = "; ".join(self.refused[r] for r in sorted(self.refused))
+                refused = self.reports.refused
+                error = "; ".join(refused[r] for r in sorted(refused))
                 log.error("not starting: %s", error)
             log.info("all robots alive after %.3f s: starting the %s clock at tick %d", startup,
                      self.config.clock, self.first_tick)
@@ -289,19 +281,19 @@ class WorldNode:
                 sim_wall = time.monotonic() - t_sim
             reporting = everyone & self.alive  # those alive now answer at once
             self.guard.sent_end = True  # the control messages heard from now on are ours
-            self.robot_stats.clear()  # a robot's mid-run report is not its final one
+            self.reports.links.clear()  # a robot's mid-run report is not its final one
             control.put(encode_control(ControlMsg("end", self.answers.tick)))
             with contextlib.suppress(RunStopped, RobotLost):
-                self._wait(lambda: set(self.robot_stats) >= reporting, STATS_TIMEOUT_S)
+                self._wait(lambda: set(self.reports.links) >= reporting, STATS_TIMEOUT_S)
             summary = build_summary(
                 outcome=outcome, error=error, ticks_done=self.ticks_done,
                 ticks_planned=self.config.n_ticks, dt=self.config.dt,
                 resumed_at=self.first_tick if self.resume else None, startup=startup,
                 sim_wall=sim_wall, tick_walls=self.tick_walls, counters=self.counters,
                 ends=[*sensors.links.values(), *self.answers.in_links.values()],
-                robot_stats=self.robot_stats,
-                robot_errors=self.robot_errors, stats=self.stats,
-                controller_errors=self.controller_errors,
+                robot_stats=self.reports.links,
+                robot_errors=self.reports.errors, stats=self.stats,
+                controller_errors=self.reports.controller_errors,
                 sensor_faults=sensors.faults, backend=self.backend)
             summary["robots_rejoined"] = self.rejoined
             summary.update(self.guard.summary(summary["links"]))  # issue 15: data_refused, ...

@@ -12,7 +12,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from fleet.scenario.config import ScenarioConfig
-from fleet.wire.contract import TruthError, TruthMsg, TruthRobot
+from fleet.wire.truth_msg import TruthError, TruthMsg, TruthRobot
 
 
 def truth_message(config: ScenarioConfig, tick: int, t: float, poses: np.ndarray,

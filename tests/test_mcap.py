@@ -27,8 +27,8 @@ from fleet.wire.contract import (
     decode_control,
     decode_sensor,
     decode_stats,
-    decode_truth,
 )
+from fleet.wire.truth_msg import decode_truth
 
 RUN_ID = "mcaptest"
 ROBOTS = (1, 2, 3)

@@ -377,7 +377,7 @@ class RobotNode:
                     keys.alive_robot(self.id + 1),
                     inbox.tokens("matched", "unmatched", "follower"), history=True))
                 wanted.add("follower")
-            self._wait_for_subscribers(wanted, startup_timeout)
+            self.inbox.await_matches(wanted, startup_timeout, f"robot {self.id}")
             if self.can is not None:
                 self.can.arm()  # a robot whose drives are not armed does not join
             # Alive only once the world and the follower hear us: nothing sent is lost.
@@ -402,16 +402,10 @@ class RobotNode:
     def _wait_for_world_to_go(self) -> None:
         """The world exits last: compose's `up --exit-code-from world` stops every container
         when the first one exits, so the world's status is the run's only if it goes first."""
-        deadline = time.monotonic() + WORLD_EXIT_GRACE_S
-        while (remaining := deadline - time.monotonic()) > 0:
-            try:
-                kind, name, _ = self.inbox.get(timeout=remaining)
-            except queue.Empty:
-                break
-            if (kind, name) == ("unmatched", "world") or kind == "stop":
-                return
-        log.warning("robot %d: the world still there %g s after the end", self.id,
-                    WORLD_EXIT_GRACE_S)
+        if not self.inbox.await_item(lambda item: item[:2] == ("unmatched", "world")
+                                     or item[0] == "stop", WORLD_EXIT_GRACE_S):
+            log.warning("robot %d: the world still there %g s after the end", self.id,
+                        WORLD_EXIT_GRACE_S)
 
     def _serve(self) -> None:
         """The main thread keeps the control plane: signals, the end, and the silence
@@ -454,30 +448,6 @@ class RobotNode:
             if name not in ("offered", "delivered"):
                 self.counters.add(self.lead_in.name, f"fault_{name}", n)
         return self.counters.as_dict()
-
-    def _wait_for_subscribers(self, wanted: set[str], timeout: float) -> None:
-        matched: set[str] = set()
-        deadline = time.monotonic() + timeout
-        early: list[tuple[str, str, bytes]] = []
-        while not matched >= wanted:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise TimeoutError(f"robot {self.id}: no subscriber for {sorted(wanted - matched)}"
-                                   f" after {timeout:g} s (is the world running?)")
-            try:
-                kind, name, payload = self.inbox.get(timeout=remaining)
-            except queue.Empty:
-                continue
-            if kind == "matched":
-                matched.add(name)
-            elif kind == "unmatched":
-                matched.discard(name)
-            elif kind == "stop":
-                raise KeyboardInterrupt
-            else:
-                early.append((kind, name, payload))
-        for item in early:
-            self.inbox.queue.put(item)
 
 
 def main(config: ScenarioConfig, robot_id: int, *, run_id: str, options: SessionOptions,

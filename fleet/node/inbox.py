@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import queue
 import signal
+import time
 from collections.abc import Callable
 
 import zenoh
@@ -55,3 +56,42 @@ class Inbox:
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, handler)
+
+    def await_matches(self, wanted: set[str], timeout: float, who: str) -> None:
+        """Until every name in `wanted` is matched (`matching`/`tokens` items), bounded:
+        TimeoutError naming what is missing; KeyboardInterrupt on a stop. Other items that
+        arrive meanwhile are kept, in order, for the caller."""
+        matched: set[str] = set()
+        deadline = time.monotonic() + timeout
+        early: list[Item] = []
+        while not matched >= wanted:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise TimeoutError(f"{who}: no subscriber for {sorted(wanted - matched)} "
+                                   f"after {timeout:g} s (is the world running?)")
+            try:
+                kind, name, payload = self.get(timeout=remaining)
+            except queue.Empty:
+                continue
+            if kind == "matched":
+                matched.add(name)
+            elif kind == "unmatched":
+                matched.discard(name)
+            elif kind == "stop":
+                raise KeyboardInterrupt
+            else:
+                early.append((kind, name, payload))
+        for item in early:
+            self.queue.put(item)
+
+    def await_item(self, match: Callable[[Item], bool], timeout: float) -> bool:
+        """Until an item for which `match` holds arrives (True), or `timeout` s (False);
+        the items before it are consumed."""
+        deadline = time.monotonic() + timeout
+        while (remaining := deadline - time.monotonic()) > 0:
+            try:
+                if match(self.get(timeout=remaining)):
+                    return True
+            except queue.Empty:
+                break
+        return False

@@ -5,6 +5,7 @@ function of `fleet.commands`."""
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 from typing import Any, NoReturn
@@ -307,6 +308,15 @@ def _check_arguments(args: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    code = _main(argv)
+    # The exit code is final (a run's summary says it): a signal while the interpreter shuts
+    # down, when Python has put back the default handlers, must not turn it into -SIGINT.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    return code
+
+
+def _main(argv: list[str] | None) -> int:
     try:
         args = build_parser().parse_args(argv)
         _check_arguments(args)

@@ -92,13 +92,12 @@ def cmd_run(args: argparse.Namespace) -> int:
                        show_progress=not args.quiet and sys.stderr.isatty() and not args.json,
                        router=args.router, record=args.record, force=args.force,
                        live_port=args.live)
-    try:
-        if args.json:  # the summary alone on stdout, for scripts
-            print(json.dumps(result.summary, indent=2))
-            return result.exit_code
-        _report_run(args, result)
-    except KeyboardInterrupt:  # the run and its summary are done: its exit code stands
-        print("interrupted: figures not drawn", file=sys.stderr)
+    # The run and its summary are done: its exit code stands, whatever signal comes now
+    # (the launcher's handlers only record it).
+    if args.json:  # the summary alone on stdout, for scripts
+        print(json.dumps(result.summary, indent=2))
+        return result.exit_code
+    _report_run(args, result)
     return result.exit_code
 
 

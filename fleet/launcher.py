@@ -111,13 +111,16 @@ class Fleet:
 
     def failures(self, scheduled_kills: set[str], stopped: bool = False) -> list[str]:
         """Children that ended badly, except the SIGKILLs the scenario scheduled, and a
-        SIGTERM (or its 130) that `stop` or the user's signal gave."""
+        SIGTERM or SIGINT (or its 130) that `stop` or the user's signal gave."""
         out = []
         for child in self.children:
             code = child.process.returncode
             if code == -signal.SIGKILL and child.name in scheduled_kills:
                 continue
-            if code in (130, -signal.SIGTERM) and (stopped or id(child) in self.terminated):
+            # 130 or death by the signal itself: a child of ours at the end of its life (its
+            # handlers gone) dies of the user's SIGINT rather than catching it.
+            if code in (130, -signal.SIGTERM, -signal.SIGINT) and (
+                    stopped or id(child) in self.terminated):
                 continue
             if code not in (0, None):
                 out.append(f"{child.name} exited with {describe_exit(code)} "
@@ -163,8 +166,8 @@ class _StopFlag:
     def __init__(self) -> None:
         self.signal: str | None = None
         # Both, explicitly: a shell starting us in the background leaves SIGINT ignored.
-        self.previous = {sig: signal.signal(sig, self._on_signal)
-                         for sig in (signal.SIGINT, signal.SIGTERM)}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
 
     def _on_signal(self, signum: int, _frame: object) -> None:
         self.signal = self.signal or signal.Signals(signum).name
@@ -179,9 +182,6 @@ class _StopFlag:
             self.check()
             time.sleep(min(POLL_S, left))
 
-    def restore(self) -> None:
-        for sig, handler in self.previous.items():
-            signal.signal(sig, handler)
 
 
 def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
@@ -191,16 +191,16 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
               live_port: int | None = None) -> RunResult:
     """Run one scenario as a fleet of processes; returns when every process is gone.
     Raises ConfigError (before any process starts) if `out_dir` cannot be this run's."""
-    stop = _StopFlag()  # first of all: from here on a Ctrl+C ends in a summary
-    try:
-        out_dir = Path(out_dir) if out_dir else default_out_dir(config.name)
-        claim(out_dir, force)
-        return _run(config, config_path, out_dir, stop, overrides=overrides,
-                    allow_infeasible=allow_infeasible, show_progress=show_progress,
-                    extra_world_args=extra_world_args, extra_robot_args=extra_robot_args,
-                    router=router, record=record, live_port=live_port)
-    finally:
-        stop.restore()
+    # First of all: from here on a Ctrl+C ends in a summary. The flag's handlers stay after
+    # the run too: once the summary and its exit code are written, a late signal (while the
+    # figures are drawn, or the interpreter exits) must not turn them into a -SIGINT death.
+    stop = _StopFlag()
+    out_dir = Path(out_dir) if out_dir else default_out_dir(config.name)
+    claim(out_dir, force)
+    return _run(config, config_path, out_dir, stop, overrides=overrides,
+                allow_infeasible=allow_infeasible, show_progress=show_progress,
+                extra_world_args=extra_world_args, extra_robot_args=extra_robot_args,
+                router=router, record=record, live_port=live_port)
 
 
 def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFlag, *,

@@ -108,6 +108,9 @@ class CanBridge:
                 self.keys.can_rx(self.robot_id), encoding=MSGPACK))
             notifier = can.Notifier(self.bus, [_BusListener(self.inbox)], timeout=0.1)
             stack.callback(notifier.stop)
+            # After its subscription, as every process here: the token proves the bridge hears.
+            stack.enter_context(session.liveliness().declare_token(
+                self.keys.alive_bridge(self.robot_id)))
             log.info("bridging robot %d (nodes %s) to %s", self.robot_id, sorted(self.nodes),
                      self.bus.channel_info)
             while deadline is None or time.monotonic() < deadline:

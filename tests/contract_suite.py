@@ -57,11 +57,17 @@ class FakeRobots:
             keys.control(), lambda s: self.controls.put(s.payload.to_bytes())))
 
     def wait_for_the_world(self, timeout: float = 30.0) -> None:
+        """As a robot does: until the world subscribes to the commands and its liveliness
+        token is there (declared after every subscription)."""
         deadline = time.monotonic() + timeout
         while not all(p.matching_status.matching for p in self.publishers.values()):
             if time.monotonic() > deadline:
                 raise AssertionError("the world never subscribed to the robots' commands")
             time.sleep(0.02)
+        while not [r for r in self.session.liveliness().get(self.keys.alive_world(),
+                                                             timeout=0.5) if r.ok]:
+            if time.monotonic() > deadline:
+                raise AssertionError("the world never declared its liveliness token")
 
     def join(self, *robots: int) -> None:
         for robot in robots:

@@ -42,6 +42,7 @@ from fleet.wire.can_codec import (
     read_can_log,
     split_id,
 )
+from fleet.wire.contract import Keys
 from fleet.wire.wheels import body_velocity, rev_s_to_rad_s
 
 PAPER_CAN = ROOT / "configs" / "paper_can.yaml"
@@ -146,6 +147,8 @@ def test_the_bridge_carries_frames_both_ways(tmp_path: Path) -> None:
             procs.append(subprocess.Popen(fleet_cmd(
                 "world", *common, "--out", str(tmp_path / "run"), "--listen",
                 f"tcp/127.0.0.1:{port}"), cwd=ROOT, stderr=logs["world"]))
+            # The robots start once the bridge hears: their start-up frames go first.
+            _wait_for_token(f"tcp/127.0.0.1:{port}", Keys(run_id).alive_bridge(1))
             for k in (1, 2, 3):
                 procs.append(subprocess.Popen(fleet_cmd(
                     "robot", *common, "--id", str(k), "--connect", f"tcp/127.0.0.1:{port}"),
@@ -235,3 +238,22 @@ def test_a_blf_log_keeps_the_direction_and_decodes_with_the_runs_dbc(tmp_path: P
         message = db.get_message_by_frame_id(frame.arbitration_id)  # KeyError = not in DBC
         message.decode(frame.data)
         assert frame.is_rx == message.name.endswith(("_Heartbeat", "_Get_Encoder_Estimates"))
+
+
+def _wait_for_token(endpoint: str, key: str, timeout: float = 30.0) -> None:
+    """Bounded: until a liveliness token is seen through the world's endpoint."""
+    import zenoh
+
+    from fleet.node.session import SessionOptions, make_config
+
+    deadline = time.monotonic() + timeout
+    session = None
+    while session is None:
+        try:
+            session = zenoh.open(make_config(SessionOptions("peer", (endpoint,))))
+        except zenoh.ZError:
+            assert time.monotonic() < deadline, f"nothing listens on {endpoint}"
+            time.sleep(0.1)  # the world is still starting: nothing to wait on yet
+    with session:
+        while not [r for r in session.liveliness().get(key, timeout=0.5) if r.ok]:
+            assert time.monotonic() < deadline, f"no token {key}"

@@ -138,6 +138,10 @@ class Keys:
     def alive_world(self) -> str:
         return f"{self.prefix}/alive/world"
 
+    def alive_bridge(self, robot: int) -> str:
+        """A CAN bridge's token: declared once it carries the robot's frames to its bus."""
+        return f"{self.prefix}/alive/bridge/{robot}"
+
     def robot_of(self, key: str) -> int:
         """The robot id in a key under ``<prefix>/robot/<id>/...`` or ``alive/robot/<id>``."""
         parts = key.split("/")

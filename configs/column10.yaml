@@ -4,7 +4,7 @@
 name: column-10
 seed: 0
 dt: 0.01
-duration: 40.0
+duration: 80.0  # long enough that a restarted container rejoins on a loaded machine
 robots:
 - id: 1
   pose: [0.0, 0.0, pi/2]

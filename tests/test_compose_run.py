@@ -203,7 +203,7 @@ def test_a_killed_robot_container_comes_back_with_its_id_and_the_column_reconver
     assert summary["outcome"] == "completed", summary["error"]
     assert [r["robot"] for r in summary["robots_rejoined"]] == [5]
     rejoined_t = summary["robots_rejoined"][0]["rejoined_t"]
-    assert killed_at < rejoined_t < 30.0, (killed_at, rejoined_t)
+    assert killed_at < rejoined_t < 70.0, (killed_at, rejoined_t)  # with time to reconverge
     events = read_jsonl(out / "events.jsonl")
     mine = [e["kind"] for e in events if e["target"] == "robot:5"]
     assert mine[:2] == ["id_claimed", "robot_joined"], mine

@@ -27,6 +27,7 @@ from fleet.commands import (
     cmd_router,
     cmd_run,
     cmd_status,
+    cmd_sweep,
     cmd_view,
     cmd_world,
 )
@@ -36,6 +37,7 @@ from fleet.exit_codes import (
     EXIT_REFUSED,
     EXIT_USAGE,
 )
+from fleet.mcap import options as mcap_options
 from fleet.node.idclaim import ClaimRefused
 from fleet.node.logs import LEVELS, level_from
 from fleet.node.logs import configure as configure_logging
@@ -82,11 +84,9 @@ def _version() -> str:
 
 
 def _add_package_commands(sub: Any) -> None:
-    from fleet.mcap import live
-
     p = sub.add_parser("view", help="serve a running run live to Foxglove (WebSocket, "
                                     "127.0.0.1), from its Zenoh traffic")
-    live.add_arguments(p)
+    mcap_options.add_live_arguments(p)
     p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("examples", help="list the example scenarios shipped with fleet")
@@ -146,11 +146,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "machine")
     p.add_argument("--record", action="store_true",
                    help="record every message to run.mcap (with the run folder's tables)")
-    from fleet.mcap.live import DEFAULT_PORT, port_number
-
-    p.add_argument("--live", nargs="?", const=DEFAULT_PORT, type=port_number, metavar="PORT",
+    p.add_argument("--live", nargs="?", const=mcap_options.DEFAULT_PORT,
+                   type=mcap_options.port_number, metavar="PORT",
                    help=f"serve the run live to Foxglove on ws://127.0.0.1:PORT "
-                        f"(default {DEFAULT_PORT})")
+                        f"(default {mcap_options.DEFAULT_PORT})")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("world", help="run the world process by hand")
@@ -227,12 +226,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_status)
 
-    from fleet import sweep_runner
-
     p = sub.add_parser("sweep", help="a grid of runs over any config keys (faults, noise, "
                                      "...) x seeds, in parallel: a table and plots")
-    sweep_runner.add_arguments(p)
-    p.set_defaults(func=sweep_runner.run_from_args)
+    p.add_argument("sweep", help="sweep YAML, e.g. configs/sweeps/loss_delay.yaml")
+    p.add_argument("--out", help="sweep folder (default runs/sweep-<name>-<time>; with "
+                                 "--resume, the latest such folder)")
+    p.add_argument("--workers", type=int, help="runs in parallel (default: the sweep's "
+                                               "workers, else min(cores, 2))")
+    p.add_argument("--resume", action="store_true",
+                   help="skip the runs already in the folder's results.csv")
+    p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("compare", help="run one scenario with several controllers: a table "
                                        "and a figure side by side")
@@ -258,15 +261,12 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(p)  # --allow-infeasible is accepted: the check reports, never refuses
     p.set_defaults(func=cmd_check)
 
-    from fleet.mcap import record as mcap_record
-    from fleet.mcap import replay
-
     p = sub.add_parser("record", help="record every message of a run to MCAP (Foxglove)")
-    mcap_record.add_arguments(p)
+    mcap_options.add_record_arguments(p)
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("replay", help="republish a recorded run on Zenoh, at its pace or faster")
-    replay.add_arguments(p)
+    mcap_options.add_replay_arguments(p)
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("report", help="redraw the figures of a finished run")

@@ -347,6 +347,12 @@ def cmd_init(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from fleet import sweep_runner
+
+    return sweep_runner.run_from_args(args)
+
+
 def cmd_view(args: argparse.Namespace) -> int:
     from fleet.mcap import live
 

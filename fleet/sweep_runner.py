@@ -295,17 +295,6 @@ def main(sweep_path: str, out_dir: str | None = None, workers: int | None = None
         return EXIT_INTERRUPTED
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of `fleet sweep`, on its subparser."""
-    parser.add_argument("sweep", help="sweep YAML, e.g. configs/sweeps/loss_delay.yaml")
-    parser.add_argument("--out", help="sweep folder (default runs/sweep-<name>-<time>; with "
-                                      "--resume, the latest such folder)")
-    parser.add_argument("--workers", type=int, help="runs in parallel (default: the sweep's "
-                                                    "workers, else min(cores, 2))")
-    parser.add_argument("--resume", action="store_true",
-                        help="skip the runs already in the folder's results.csv")
-
-
 def run_from_args(args: argparse.Namespace) -> int:
     return main(args.sweep, out_dir=args.out, workers=args.workers, resume=args.resume,
                 show_progress=not getattr(args, "quiet", False))

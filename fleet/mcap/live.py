@@ -26,10 +26,9 @@ import zenoh
 from foxglove.websocket import ChannelView, Client, ServerListener, WebSocketServer
 
 from fleet.mcap import foxglove_view as view
+from fleet.mcap.options import DEFAULT_PORT, HOST
 from fleet.node.session import (
     SessionOptions,
-    add_run_id_argument,
-    add_zenoh_arguments,
     make_config,
     options_from_args,
 )
@@ -39,9 +38,7 @@ from fleet.wire.truth_msg import decode_truth as decode_truth_msg
 
 log = logging.getLogger("fleet.mcap.live")
 
-DEFAULT_PORT = 8765
 EXIT_NO_SERVER = 1
-HOST = "127.0.0.1"  # loopback only: a viewer on another host connects through an SSH tunnel
 MAX_BACKLOG = 256  # queued Zenoh messages beyond which ticks are dropped, not converted
 
 
@@ -198,28 +195,6 @@ def main(run_id: str, options: SessionOptions, *, port: int = DEFAULT_PORT,
 
 
 # --- command line ---------------------------------------------------------------------------
-
-
-def port_number(text: str) -> int:
-    """A TCP port, 0 for any free one (an argparse type: a bad one is a usage error)."""
-    try:
-        port = int(text)
-    except ValueError:
-        port = -1
-    if not 0 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a port 0..65535, got {text!r}")
-    return port
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_run_id_argument(parser, required=True)
-    parser.add_argument("--port", type=port_number, default=DEFAULT_PORT,
-                        help=f"WebSocket port on {HOST} (default {DEFAULT_PORT}; 0: any free)")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="stop after this many s of wall time (default: at SIGINT/SIGTERM)")
-    parser.add_argument("--ready-line", action="store_true",
-                        help='print {"ready": URL, "port": N} as one JSON line once serving')
-    add_zenoh_arguments(parser)
 
 
 def run_from_args(args: argparse.Namespace) -> int:

@@ -41,8 +41,6 @@ from fleet.mcap.format import (
 )
 from fleet.node.session import (
     SessionOptions,
-    add_run_id_argument,
-    add_zenoh_arguments,
     make_config,
     options_from_args,
 )
@@ -199,22 +197,6 @@ def _drain(inbox: queue.SimpleQueue, recorder: ZenohRecorder) -> None:
 # --- command line ---------------------------------------------------------------------------
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """`fleet record`'s options, with the shared Zenoh option group and --run-id."""
-    add_run_id_argument(parser, required=True)
-    parser.add_argument("--out", type=Path, required=True, help="the MCAP file to write")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="stop after this many s of wall time (default: at SIGINT/SIGTERM)")
-    parser.add_argument("--wait-for", action="append", default=[], metavar="KEY",
-                        help="liveliness token to see before recording counts as ready, "
-                             "relative to fleet/<run-id>, e.g. alive/world (repeatable)")
-    parser.add_argument("--ready-file", type=Path, default=None,
-                        help="touch this file once recording (for a launcher without Zenoh)")
-    parser.add_argument("--ready-line", action="store_true",
-                        help='print {"ready": ...} as one JSON line on stdout once recording')
-    add_zenoh_arguments(parser)
-
-
 def run_from_args(args: argparse.Namespace) -> int:
     def ready() -> None:
         if args.ready_file is not None:
@@ -228,4 +210,4 @@ def run_from_args(args: argparse.Namespace) -> int:
                 duration=args.duration, wait_for=args.wait_for)
 
 
-__all__ = ["add_arguments", "main", "recorder_key", "run_from_args"]
+__all__ = ["main", "recorder_key", "run_from_args"]

@@ -29,8 +29,6 @@ import zenoh
 from fleet.mcap.format import SOURCE_DELETE, ZENOH_SOURCES, Record, iter_records
 from fleet.node.session import (
     SessionOptions,
-    add_run_id_argument,
-    add_zenoh_arguments,
     make_config,
     options_from_args,
 )
@@ -168,18 +166,6 @@ def _publish_all(inbox: queue.SimpleQueue, publishers: dict[str, zenoh.Publisher
 
 
 # --- command line ---------------------------------------------------------------------------
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """`fleet replay`'s options, with the shared Zenoh option group and --run-id."""
-    parser.add_argument("mcap", type=Path, help="the recording, e.g. runs/x/run.mcap")
-    add_run_id_argument(parser, default=None,
-                        help="publish under fleet/<run-id>/... (default: the recorded keys)")
-    parser.add_argument("--speed", type=float, default=1.0,
-                        help="1 = recorded pace, N = N times faster, 0 = as fast as possible")
-    parser.add_argument("--match-timeout", type=float, default=10.0,
-                        help="s to wait for subscribers before the first message")
-    add_zenoh_arguments(parser)
 
 
 def run_from_args(args: argparse.Namespace) -> int:

@@ -41,12 +41,13 @@ class Answers:
 
     def __init__(self, keys: Keys, robot_ids: tuple[int, ...], realtime: bool,
                  counters: LinkCounters, stats: WorldStats, inbox: Inbox,
-                 active: Set[int], faults: Callable[[str], FaultyLink | None]) -> None:
+                 active: Set[int], faults: Callable[[str], FaultyLink | None],
+                 lock: threading.Lock | None = None) -> None:
         self.keys, self.robot_ids, self.realtime = keys, robot_ids, realtime
         self._faults = faults
         self.in_links: dict[str, InLink] = {}  # by link name, made on a robot's first answer
         self.counters, self.stats, self.inbox, self.active = counters, stats, inbox, active
-        self.lock = threading.Lock()
+        self.lock = threading.Lock() if lock is None else lock  # shared with the roster
         self.tick = 0
         self.running = False
         # The answers to the open tick (None between ticks).

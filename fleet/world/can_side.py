@@ -4,6 +4,8 @@ back to the robots over their faulty links, and every frame in the run's CAN log
 from __future__ import annotations
 
 import contextlib
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -14,9 +16,20 @@ from fleet.node.links import LinkCounters, OutLink
 from fleet.node.session import MSGPACK
 from fleet.scenario.config import ScenarioConfig
 from fleet.wire.can_codec import FrameError, pack_frame, unpack_frame
-from fleet.wire.contract import CanMsg, Keys, can_rx_link, can_tx_link, encode_can
+from fleet.wire.contract import (
+    CanMsg,
+    Keys,
+    MessageError,
+    can_rx_link,
+    can_tx_link,
+    decode_can,
+    encode_can,
+)
 from fleet.world.backend import WorldBackend
 from fleet.world.can_log import open_can_log
+from fleet.world.guard import WorldGuard
+
+DRIVER_POLL_S = 0.05  # s (wall): hardware drivers' frames forwarded while the clock stands
 
 
 class CanSide:
@@ -68,6 +81,34 @@ class CanSide:
             out.send_all(tuple(pack_frame(f) for f in frames), t,
                          lambda due: encode_can(CanMsg(tick, t, due)))
         self.log.flush()
+
+    def wait_serving_drivers(self, wait: Callable[[Callable[[], bool], float], bool],
+                             until: Callable[[], bool], timeout: float, tick: int, t: float
+                             ) -> bool:
+        """`wait(until, timeout)`, forwarding hardware drivers' frames while the clock stands
+        (their heartbeats answer the robots' start-up); simulated drivers answer at once."""
+        if self.backend.drivers_answer_at_once:
+            return wait(until, timeout)
+        deadline = time.monotonic() + timeout
+        while not wait(until, min(DRIVER_POLL_S, max(0.0, deadline - time.monotonic()))):
+            if time.monotonic() >= deadline:
+                return False
+            self.publish_driver_frames(tick, t)
+        return True
+
+    def lifecycle_message(self, keys: Keys, key: str, payload: bytes, guard: WorldGuard,
+                          tick: int, t: float) -> None:
+        """A lifecycle message as the inbox hands it over: validated (a bad one is refused
+        by the guard and goes no further), then served."""
+        try:
+            robot = keys.robot_of(key)
+            if robot not in self.backend.robot_ids:
+                raise MessageError(key, "key", f"robot {robot} is not in this run")
+            msg = decode_can(key, payload)
+        except MessageError as exc:
+            guard.refused("invalid lifecycle frames", exc)
+            return
+        self.serve_lifecycle(robot, msg, tick, t)
 
     def serve_lifecycle(self, robot: int, msg: CanMsg, tick: int, t: float) -> None:
         """A robot's drive start-up or shutdown frames, outside the tick clock: its drivers

@@ -30,3 +30,9 @@ class RobotReports:
             self.controller_errors[robot] = decode_controller_errors(key, payload)
         if last_error and not_joined(robot):
             self.refused[robot] = last_error
+
+    def refusal(self) -> str | None:
+        """Why the run does not start (every robot that gave up), or None."""
+        if not self.refused:
+            return None
+        return "; ".join(self.refused[r] for r in sorted(self.refused))

@@ -9,12 +9,8 @@ import can
 
 from fleet.wire.can_codec import REASON_UNKNOWN_ID, FrameError, decode_frame, encode_set_input_vel
 from fleet.wire.wheels import body_velocity, rad_s_to_rev_s, rev_s_to_rad_s, wheel_speeds
-from sim_world.motor_driver import (
-    REASON_OTHER_NODE,
-    MotorDriver,
-    addressed_node,
-    check_real,
-)
+from sim_world.driver_config import REASON_OTHER_NODE, addressed_node, check_real
+from sim_world.motor_driver import MotorDriver
 
 
 class DifferentialDrive:

@@ -1,4 +1,5 @@
-"""Tests for sim_world.motor_driver: the pure ODrive axis and differential-drive models."""
+"""Tests for sim_world.motor_driver and sim_world.driver_config: the pure ODrive axis and
+differential-drive models."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from hypothesis import strategies as st
 from fleet.wire import can_codec as cc
 from fleet.wire import wheels
 from sim_world.drive import DifferentialDrive
-from sim_world.motor_driver import DriverConfig, MotorDriver, addressed_node
+from sim_world.driver_config import DriverConfig, addressed_node
+from sim_world.motor_driver import MotorDriver
 
 LIMIT = 2.0  # rev/s
 

@@ -29,7 +29,8 @@ from fleet.wire.can_codec import (
     split_id,
     unpack_frame,
 )
-from fleet.wire.contract import CanMsg, Keys, MessageError, decode_can, encode_can
+from fleet.wire.contract import CanMsg, MessageError, decode_can, encode_can
+from fleet.wire.keys import Keys
 
 log = logging.getLogger("fleet.can_bridge")
 

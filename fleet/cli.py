@@ -288,7 +288,7 @@ def _check_arguments(args: argparse.Namespace) -> None:
     with a traceback (a Zenoh config that does not exist, an endpoint that does not parse, a
     run id that is no key chunk)."""
     from fleet.scenario.network import endpoint_problem
-    from fleet.wire.contract import Keys
+    from fleet.wire.keys import Keys
 
     for flag in ("connect", "listen"):
         for endpoint in getattr(args, flag, None) or ():

@@ -10,7 +10,7 @@ from typing import Any
 import zenoh
 
 from fleet.node.session import SessionOptions, make_config
-from fleet.wire.contract import Keys
+from fleet.wire.keys import Keys
 
 
 def query_status(run_id: str, options: SessionOptions, timeout: float = 1.0

@@ -9,14 +9,8 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-from fleet.wire.contract import (
-    CanMsg,
-    MessageError,
-    can_rx_link,
-    can_tx_link,
-    decode_can,
-    encode_can,
-)
+from fleet.wire.contract import CanMsg, MessageError, decode_can, encode_can
+from fleet.wire.keys import can_rx_link, can_tx_link
 from robots.can_axis import AxisLifecycle
 
 log = logging.getLogger("fleet.robot")

@@ -29,17 +29,15 @@ from fleet.wire.contract import (
     CommandMsg,
     MessageError,
     Reading,
-    control_link,
     decode_can,
     decode_command,
     decode_control,
     decode_sensor,
     encode_can,
     encode_command,
-    lead_link,
     newest,
-    sensor_link,
 )
+from fleet.wire.keys import control_link, lead_link, sensor_link
 from robots.lockstep import LockstepQueue
 from robots.registry import follower_spec, make_law, make_trajectory
 

@@ -1,11 +1,12 @@
 """One robot's process: subscribes, joins the fleet, serves until the run ends.
 
-The robot depends only on the topic contract (`fleet.wire.contract`): its leader's reading from
-``world/sensor/<id>``, its leader's velocity v_i from the leader's ``robot/<i>/cmd``; it
-publishes its command once per tick on ``robot/<id>/cmd``, which the world and its follower
-both hear (issue 14), each through the faults of its own link (`cmd/<id>` at the world,
-`lead/<id>-><id+1>` here at the follower, `fleet.node.links.InLink`). What it does with each
-message is `robots.logic.RobotLogic`'s; this module declares, waits, serves and ends.
+The robot depends only on the topic contract (`fleet.wire.contract`, `fleet.wire.keys`): its
+leader's reading from ``world/sensor/<id>``, its leader's velocity v_i from the leader's
+``robot/<i>/cmd``; it publishes its command once per tick on ``robot/<id>/cmd``, which the
+world and its follower both hear (issue 14), each through the faults of its own link
+(`cmd/<id>` at the world, `lead/<id>-><id+1>` here at the follower,
+`fleet.node.links.InLink`). What it does with each message is `robots.logic.RobotLogic`'s;
+this module declares, waits, serves and ends.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ from fleet.node.inbox import Inbox
 from fleet.node.links import OutLink
 from fleet.node.session import MSGPACK, SessionOptions, make_config
 from fleet.scenario.config import ScenarioConfig
-from fleet.wire.contract import Keys, can_tx_link, command_link, encode_stats
+from fleet.wire.contract import encode_stats
+from fleet.wire.keys import Keys, can_tx_link, command_link
 from robots.logic import RobotLogic
 
 log = logging.getLogger("fleet.robot")

@@ -23,12 +23,12 @@ from fleet.node.session import SessionOptions, free_loopback_port, make_config
 from fleet.wire.contract import (
     Command,
     CommandMsg,
-    Keys,
     decode_control,
     decode_sensor,
     encode_command,
     encode_stats,
 )
+from fleet.wire.keys import Keys
 
 ROOT = Path(__file__).resolve().parent.parent
 N_ROBOTS = 3

@@ -28,7 +28,6 @@ from fleet.wire.contract import (
     Command,
     CommandMsg,
     ControlMsg,
-    Keys,
     Reading,
     SensorMsg,
     decode_sensor,
@@ -36,6 +35,7 @@ from fleet.wire.contract import (
     encode_control,
     encode_sensor,
 )
+from fleet.wire.keys import Keys
 
 SECURITY = ROOT / "configs" / "security"
 SECURE = SECURITY / "paper_secure.yaml"

@@ -42,7 +42,7 @@ from fleet.wire.can_codec import (
     read_can_log,
     split_id,
 )
-from fleet.wire.contract import Keys
+from fleet.wire.keys import Keys
 from fleet.wire.wheels import body_velocity, rev_s_to_rad_s
 
 PAPER_CAN = ROOT / "configs" / "paper_can.yaml"

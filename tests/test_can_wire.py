@@ -26,7 +26,8 @@ from fleet.wire.can_codec import (
     pack_frame,
     unpack_frame,
 )
-from fleet.wire.contract import CanMsg, Keys, decode_can, encode_can
+from fleet.wire.contract import CanMsg, decode_can, encode_can
+from fleet.wire.keys import Keys
 from fleet.wire.wheels import body_velocity, rad_s_to_rev_s, rev_s_to_rad_s, wheel_speeds
 
 PAPER_CAN = ROOT / "configs" / "paper_can.yaml"

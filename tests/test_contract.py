@@ -10,7 +10,6 @@ from hypothesis import strategies as st
 from fleet.wire.contract import (
     Command,
     CommandMsg,
-    Keys,
     MessageError,
     Reading,
     SensorMsg,
@@ -21,6 +20,7 @@ from fleet.wire.contract import (
     encode_command,
     encode_sensor,
 )
+from fleet.wire.keys import Keys
 
 TOPIC = "fleet/test/robot/2/cmd"
 

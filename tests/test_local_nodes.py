@@ -11,7 +11,7 @@ from fleet_helpers import PAPER, run_fleet, wait_until
 
 from fleet.node.local import LocalBus, key_matches
 from fleet.scenario.config import load_config
-from fleet.wire.contract import Keys
+from fleet.wire.keys import Keys
 from fleet.world.shell import WorldNode
 from robots.node import RobotNode
 from sim_world.backend import SimWorld

@@ -21,13 +21,8 @@ from fleet.mcap.format import read_mcap
 from fleet.mcap.rebuild import csvs_from_mcap, record_run_folder
 from fleet.node.session import SessionOptions, free_loopback_port, make_config
 from fleet.report import report_from_mcap
-from fleet.wire.contract import (
-    Keys,
-    decode_command,
-    decode_control,
-    decode_sensor,
-    decode_stats,
-)
+from fleet.wire.contract import decode_command, decode_control, decode_sensor, decode_stats
+from fleet.wire.keys import Keys
 from fleet.wire.truth_msg import decode_truth
 
 RUN_ID = "mcaptest"

@@ -26,7 +26,8 @@ from fleet_helpers import ROOT, fleet_cmd, kill_all, read_rows, run_fleet, wait_
 
 from fleet.node.session import SessionOptions, free_loopback_port, make_config
 from fleet.status import query_status
-from fleet.wire.contract import Command, CommandMsg, Keys, encode_command
+from fleet.wire.contract import Command, CommandMsg, encode_command
+from fleet.wire.keys import Keys
 
 SECURITY = ROOT / "configs" / "security"
 SCENARIO = SECURITY / "paper_secure.yaml"

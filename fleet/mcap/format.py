@@ -42,7 +42,7 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap.writer import CompressionType, Writer
 
 from fleet.runfolder import layout
-from fleet.wire.contract import ROOT
+from fleet.wire.keys import ROOT
 
 log = logging.getLogger("fleet.mcap")
 

@@ -42,7 +42,8 @@ from fleet.mcap.format import (
     raw_records,
 )
 from fleet.mcap.rebuild import record_run_folder
-from fleet.wire.contract import ROOT, MessageError, decode_can
+from fleet.wire.contract import MessageError, decode_can
+from fleet.wire.keys import ROOT
 from fleet.wire.truth_msg import decode_truth
 
 log = logging.getLogger("fleet.mcap.foxglove")

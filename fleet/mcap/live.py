@@ -34,7 +34,8 @@ from fleet.node.session import (
     options_from_args,
 )
 from fleet.node.stop import install_stop_handlers
-from fleet.wire.contract import ControlMsg, Keys, MessageError, decode_can, decode_control
+from fleet.wire.contract import ControlMsg, MessageError, decode_can, decode_control
+from fleet.wire.keys import Keys
 from fleet.wire.truth_msg import decode_truth as decode_truth_msg
 
 log = logging.getLogger("fleet.mcap.live")

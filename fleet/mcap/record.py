@@ -48,7 +48,7 @@ from fleet.node.session import (
 )
 from fleet.node.stop import install_stop_handlers
 from fleet.node.wait import get_until
-from fleet.wire.contract import Keys
+from fleet.wire.keys import Keys
 
 log = logging.getLogger("fleet.mcap")
 

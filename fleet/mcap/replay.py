@@ -36,7 +36,7 @@ from fleet.node.session import (
 )
 from fleet.node.stop import install_stop_handlers
 from fleet.node.wait import get_until
-from fleet.wire.contract import ROOT, Keys
+from fleet.wire.keys import ROOT, Keys
 
 log = logging.getLogger("fleet.mcap.replay")
 

@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 import zenoh
 
 from fleet.node.session import JSON, SessionOptions, make_config
-from fleet.wire.contract import Keys
+from fleet.wire.keys import Keys
 
 QUERY_TIMEOUT_S = 2.0  # one get, once the world is seen
 MAX_ATTEMPTS = 3  # gets: a world seen alive answers the first unless it just went

@@ -2,7 +2,7 @@
 
 The first `burst` lines of each kind are logged as they come; after that one line at every
 power of ten of the count, and `close()` says how many there were in all. With the error
-texts quoting at most a short prefix of a bad value (`fleet.wire.contract.quote`), a flood
+texts quoting at most a short prefix of a bad value (`fleet.wire.fields.quote`), a flood
 of bad messages costs a few lines of log, not one per message (issue 15).
 """
 

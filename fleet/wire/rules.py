@@ -9,7 +9,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from fleet.wire.contract import T_EPS, quote
+from fleet.wire.fields import quote
+
+T_EPS = 1e-9  # s: t and tick*dt are computed the same way on both sides, this is float slack
 
 
 def time_rule(tick: int, t: float, dt: float) -> str | None:

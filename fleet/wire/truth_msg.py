@@ -7,7 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from fleet.wire.contract import MAX_ITEMS, MessageError, _finite, _int, _items, _pack, _unpack
+from fleet.wire.fields import MessageError, finite_field, int_field, items_field, pack, unpack
+from fleet.wire.messages import MAX_ITEMS
 
 
 class TruthRobot(NamedTuple):
@@ -48,38 +49,39 @@ class TruthMsg:
 
 
 def encode_truth(msg: TruthMsg) -> bytes:
-    return _pack({"tick": msg.tick, "t": msg.t,
-                  "robots": [[r.robot, r.x, r.y, r.theta, r.v, r.w,
-                              None if r.sent is None else list(r.sent), r.a, r.b, r.d]
-                             for r in msg.robots],
-                  "errors": [list(e) for e in msg.errors], "events": list(msg.events)})
+    return pack({"tick": msg.tick, "t": msg.t,
+                 "robots": [[r.robot, r.x, r.y, r.theta, r.v, r.w,
+                             None if r.sent is None else list(r.sent), r.a, r.b, r.d]
+                            for r in msg.robots],
+                 "errors": [list(e) for e in msg.errors], "events": list(msg.events)})
 
 
 def decode_truth(topic: str, payload: bytes) -> TruthMsg:
-    body = _unpack(topic, payload)
+    body = unpack(topic, payload)
     robots = []
-    for n, item in enumerate(_items(topic, body, "robots", 10)):
+    for n, item in enumerate(items_field(topic, body, "robots", 10)):
         where = f"robots[{n}]"
         sent = item[6]
         if sent is not None:
             if not isinstance(sent, list) or len(sent) != 2:
                 raise MessageError(topic, f"{where}[6]", f"expected [v, w] or nil, got {sent!r}")
-            sent = (_finite(topic, sent[0], f"{where}[6][0]"),
-                    _finite(topic, sent[1], f"{where}[6][1]"))
-        x, y, theta, v, w = (_finite(topic, item[i], f"{where}[{i}]") for i in range(1, 6))
-        a, b, d = (_finite(topic, item[i], f"{where}[{i}]") for i in range(7, 10))
-        robots.append(TruthRobot(_int(topic, item[0], f"{where}[0]"), x, y, theta, v, w,
+            sent = (finite_field(topic, sent[0], f"{where}[6][0]"),
+                    finite_field(topic, sent[1], f"{where}[6][1]"))
+        x, y, theta, v, w = (finite_field(topic, item[i], f"{where}[{i}]") for i in range(1, 6))
+        a, b, d = (finite_field(topic, item[i], f"{where}[{i}]") for i in range(7, 10))
+        robots.append(TruthRobot(int_field(topic, item[0], f"{where}[0]"), x, y, theta, v, w,
                                  sent, a, b, d))
     errors = []
-    for n, item in enumerate(_items(topic, body, "errors", 4)):
+    for n, item in enumerate(items_field(topic, body, "errors", 4)):
         where = f"errors[{n}]"
-        errors.append(TruthError(_int(topic, item[0], f"{where}[0]"),
-                                 _int(topic, item[1], f"{where}[1]"),
-                                 _finite(topic, item[2], f"{where}[2]"),
-                                 _finite(topic, item[3], f"{where}[3]")))
+        errors.append(TruthError(int_field(topic, item[0], f"{where}[0]"),
+                                 int_field(topic, item[1], f"{where}[1]"),
+                                 finite_field(topic, item[2], f"{where}[2]"),
+                                 finite_field(topic, item[3], f"{where}[3]")))
     events = body.get("events", [])
     if not isinstance(events, list) or len(events) > MAX_ITEMS or not all(
             isinstance(e, str) for e in events):
         raise MessageError(topic, "events", f"expected at most {MAX_ITEMS} strings")
-    return TruthMsg(_int(topic, body.get("tick"), "tick"), _finite(topic, body.get("t"), "t"),
+    return TruthMsg(int_field(topic, body.get("tick"), "tick"),
+                    finite_field(topic, body.get("t"), "t"),
                     tuple(robots), tuple(errors), tuple(events))

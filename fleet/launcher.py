@@ -4,7 +4,6 @@ them all at the end or on Ctrl+C, and leave no orphan behind."""
 from __future__ import annotations
 
 import json
-import os
 import queue
 import secrets
 import signal
@@ -13,27 +12,26 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 from fleet.faults import ProcessSchedule
-from fleet.node.children import fleet_argv, start_child
 from fleet.node.session import free_loopback_port
+from fleet.run_processes import (
+    POLL_S,
+    STOP_GRACE_S,
+    Abort,
+    Child,
+    Fleet,
+    StopFlag,
+    pump_lines,
+    start_and_wait_ready,
+)
 from fleet.runfolder.outdir import claim, close_summary, describe_exit, read_summary
 from fleet.scenario.config import AUTO_ROUTER_ABOVE, ScenarioConfig
 
-STOP_GRACE_S = 3.0  # SIGTERM, then this long, then SIGKILL
-POLL_S = 0.05  # how often the launcher looks at its children and at the signal flag
 ROBOT_EXIT_GRACE_S = 5.0  # after the world ends, robots leave on their own within this
-
-
-@dataclass
-class Child:
-    name: str
-    process: subprocess.Popen
-    log_path: Path
-    log_file: IO[bytes] = field(repr=False)
 
 
 @dataclass
@@ -54,13 +52,6 @@ def default_out_dir(name: str) -> Path:
     return Path("runs") / f"{name}-{stamp}-{secrets.token_hex(2)}"
 
 
-def _child_env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["FLEET_PARENT_PID"] = str(os.getpid())
-    env.setdefault("PYTHONUNBUFFERED", "1")
-    return env
-
-
 def _common_args(config_path: str, overrides: Mapping[str, Any], allow_infeasible: bool,
                  run_id: str) -> list[str]:
     args = [config_path, "--run-id", run_id]
@@ -69,119 +60,6 @@ def _common_args(config_path: str, overrides: Mapping[str, Any], allow_infeasibl
     if allow_infeasible:
         args.append("--allow-infeasible")
     return args
-
-
-class Fleet:
-    """The child processes of one run."""
-
-    def __init__(self, out_dir: Path) -> None:
-        self.out_dir = out_dir
-        self.children: list[Child] = []
-        self.terminated: set[int] = set()  # ids of the children `stop` had to end
-        (out_dir / "logs").mkdir(parents=True, exist_ok=True)
-
-    def start(self, name: str, args: Sequence[str], stdout: int | None = None) -> Child:
-        log_path = self.out_dir / "logs" / f"{name}.log"
-        log_file = open(log_path, "ab")  # a restarted process continues its log
-        process = start_child(
-            fleet_argv(*args), stdin=subprocess.DEVNULL,
-            stdout=stdout if stdout is not None else log_file, stderr=log_file,
-            env=_child_env())
-        child = Child(name, process, log_path, log_file)
-        self.children.append(child)
-        return child
-
-    def running(self) -> list[Child]:
-        return [c for c in self.children if c.process.poll() is None]
-
-    def stop(self, grace: float = STOP_GRACE_S) -> None:
-        """SIGTERM every child still running, SIGKILL what is left after `grace`."""
-        for child in self.running():
-            self.terminated.add(id(child))
-            child.process.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + grace
-        for child in self.children:
-            try:
-                child.process.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                child.process.kill()
-                child.process.wait()
-        for child in self.children:
-            child.log_file.close()
-
-    def failures(self, scheduled_kills: set[str], stopped: bool = False) -> list[str]:
-        """Children that ended badly, except the SIGKILLs the scenario scheduled, and a
-        SIGTERM or SIGINT (or its 130) that `stop` or the user's signal gave."""
-        out = []
-        for child in self.children:
-            code = child.process.returncode
-            if code == -signal.SIGKILL and child.name in scheduled_kills:
-                continue
-            # 130 or death by the signal itself: a child of ours at the end of its life (its
-            # handlers gone) dies of the user's SIGINT rather than catching it.
-            if code in (130, -signal.SIGTERM, -signal.SIGINT) and (
-                    stopped or id(child) in self.terminated):
-                continue
-            if code not in (0, None):
-                out.append(f"{child.name} exited with {describe_exit(code)} "
-                           f"(log: {child.log_path})")
-        return out
-
-    def exits(self) -> dict[str, str]:
-        """Every process of the run and how it ended; a restarted one as name#2, ..."""
-        out: dict[str, str] = {}
-        for child in self.children:
-            name, n = child.name, 1
-            while name in out:
-                n += 1
-                name = f"{child.name}#{n}"
-            out[name] = describe_exit(child.process.returncode)
-        return out
-
-    def latest(self, name: str) -> Child | None:
-        matching = [c for c in self.children if c.name == name]
-        return matching[-1] if matching else None
-
-
-def _pump_lines(stream: IO[bytes], into: queue.SimpleQueue) -> None:
-    for line in stream:
-        into.put(line)
-    into.put(None)
-
-
-class _Abort(Exception):
-    """The run ends before its time: interrupted, or a child died during start-up."""
-
-    def __init__(self, outcome: str, error: str) -> None:
-        super().__init__(error)
-        self.outcome = outcome
-        self.error = error
-
-
-class _StopFlag:
-    """SIGINT/SIGTERM as a flag that the launcher's loops poll (every POLL_S): a signal
-    never lands as an exception in the middle of starting or stopping a child, so whatever
-    the moment, the children are stopped and the summary is written (issue 15)."""
-
-    def __init__(self) -> None:
-        self.signal: str | None = None
-        # Both, explicitly: a shell starting us in the background leaves SIGINT ignored.
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._on_signal)
-
-    def _on_signal(self, signum: int, _frame: object) -> None:
-        self.signal = self.signal or signal.Signals(signum).name
-
-    def check(self) -> None:
-        if self.signal is not None:
-            raise _Abort("stopped", f"stopped by {self.signal}")
-
-    def sleep(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while (left := deadline - time.monotonic()) > 0:
-            self.check()
-            time.sleep(min(POLL_S, left))
-
 
 
 def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
@@ -194,7 +72,7 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     # First of all: from here on a Ctrl+C ends in a summary. The flag's handlers stay after
     # the run too: once the summary and its exit code are written, a late signal (while the
     # figures are drawn, or the interpreter exits) must not turn them into a -SIGINT death.
-    stop = _StopFlag()
+    stop = StopFlag()
     out_dir = Path(out_dir) if out_dir else default_out_dir(config.name)
     claim(out_dir, force)
     return _run(config, config_path, out_dir, stop, overrides=overrides,
@@ -203,7 +81,7 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
                 router=router, record=record, live_port=live_port)
 
 
-def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFlag, *,
+def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag, *,
          overrides: Mapping[str, Any], allow_infeasible: bool, show_progress: bool,
          extra_world_args: Sequence[str], extra_robot_args: Sequence[str], router: bool,
          record: bool, live_port: int | None = None) -> RunResult:
@@ -220,7 +98,7 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFla
     world_restarts = schedule.world_restarts()
     world: Child | None = None
     started = False  # the world's clock runs: from then on a robot's death is its business
-    abort: _Abort | None = None
+    abort: Abort | None = None
 
     def watch() -> None:
         """Every POLL_S: a signal, or a child that died before the clock started."""
@@ -230,7 +108,7 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFla
         for child in fleet.children:
             code = child.process.poll()
             if child is not world and code is not None:
-                raise _Abort("startup_failed", f"{child.name} exited with "
+                raise Abort("startup_failed", f"{child.name} exited with "
                                                f"{describe_exit(code)} during start-up "
                                                f"(log: {child.log_path})")
 
@@ -280,7 +158,7 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFla
         if live_port is not None:  # `--live`: a Foxglove server, started like the recorder
             from fleet.mcap.live import viewer_args
 
-            _start_and_wait_ready(fleet, "viewer", viewer_args(
+            start_and_wait_ready(fleet, "viewer", viewer_args(
                 run_id, live_port, world_net if through_router else ["--connect", endpoint]),
                 watch)
             print(f"live: ws://127.0.0.1:{live_port} (Foxglove: Open connection)"
@@ -304,7 +182,7 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFla
             while child.process.poll() is None and time.monotonic() < deadline:
                 stop.check()
                 time.sleep(POLL_S)
-    except _Abort as exc:
+    except Abort as exc:
         abort = exc
     finally:
         bar.close()
@@ -320,7 +198,7 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: _StopFla
 
 
 def _close(out_dir: Path, config: ScenarioConfig, fleet: Fleet, world: Child | None,
-           scheduled: set[str], abort: _Abort | None, *, signalled: bool = False
+           scheduled: set[str], abort: Abort | None, *, signalled: bool = False
            ) -> RunResult:
     """The summary the run leaves, whatever ended it, and an exit code that agrees with it:
     0 completed (every process fine), 130 stopped by a signal, 1 anything else."""
@@ -348,50 +226,21 @@ def _close(out_dir: Path, config: ScenarioConfig, fleet: Fleet, world: Child | N
     return RunResult(code, out_dir, summary, failures)
 
 
-READY_TIMEOUT_S = 20.0
-
-
 def _zenoh_config_arg(path: str | None) -> list[str]:
     """`--zenoh-config FILE` for one process, when the scenario names its own config."""
     return ["--zenoh-config", path] if path else []
 
 
-def _start_and_wait_ready(fleet: Fleet, name: str, args: list[str],
-                          watch: Callable[[], None]) -> Child:
-    """Start a child that prints one JSON ready line, and wait for that line: the router
-    before any client connects, the recorder before any robot sends."""
-    child = fleet.start(name, args, stdout=subprocess.PIPE)
-    lines: queue.SimpleQueue = queue.SimpleQueue()
-    threading.Thread(target=_pump_lines, args=(child.process.stdout, lines),
-                     daemon=True).start()
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    line: bytes | None = None
-    while line is None and time.monotonic() < deadline:
-        watch()  # a signal, or this child's death, ends the wait at once
-        try:
-            line = lines.get(timeout=POLL_S) or b"{}"
-        except queue.Empty:
-            continue
-    try:
-        ready = line is not None and bool(json.loads(line).get("ready"))
-    except ValueError:
-        ready = False
-    if not ready:
-        raise _Abort("startup_failed", f"the {name} did not start within {READY_TIMEOUT_S:g} s"
-                                       f" (log: {child.log_path})")
-    return child
-
-
 def _start_router(fleet: Fleet, endpoint: str, zenoh_config: str | None,
                   watch: Callable[[], None]) -> Child:
-    return _start_and_wait_ready(fleet, "router", ["router", "--listen", endpoint,
-                                                   *_zenoh_config_arg(zenoh_config), "--ready"],
-                                 watch)
+    return start_and_wait_ready(fleet, "router", ["router", "--listen", endpoint,
+                                                  *_zenoh_config_arg(zenoh_config), "--ready"],
+                                watch)
 
 
 def _start_recorder(fleet: Fleet, run_id: str, path: Path, network: list[str],
                     watch: Callable[[], None]) -> Child:
-    return _start_and_wait_ready(fleet, "recorder", [
+    return start_and_wait_ready(fleet, "recorder", [
         "record", "--run-id", run_id, "--out", str(path), "--wait-for", "alive/world",
         "--ready-line", *network], watch)
 
@@ -400,9 +249,9 @@ def _follow_world(world: Child, on_progress: Callable[[int], None],
                   start_robot: Callable[[int], None], watch: Callable[[], None],
                   on_listening: Callable[[], None] = lambda: None) -> int | None:
     """Read the world's progress and requests until it exits; returns its exit code.
-    `watch` runs every POLL_S and raises `_Abort` to end the run early."""
+    `watch` runs every POLL_S and raises `Abort` to end the run early."""
     lines: queue.SimpleQueue = queue.SimpleQueue()
-    threading.Thread(target=_pump_lines, args=(world.process.stdout, lines),
+    threading.Thread(target=pump_lines, args=(world.process.stdout, lines),
                      daemon=True).start()
     while True:
         watch()

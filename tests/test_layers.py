@@ -64,3 +64,23 @@ def test_every_tool_module_is_named_by_the_contracts() -> None:
     foundation = {"fleet.faults", "fleet.__init__", "fleet.__main__"}
     tools = {f"fleet.{p.stem}" for p in (ROOT / "fleet").glob("*.py")} - foundation
     assert tools <= forbidden, sorted(tools - forbidden)
+
+
+MAX_MODULE_LINES = 400  # issue 10: a module that grows past this does more than one job
+MAX_SHELL_CLASS_LINES = 250  # the world shell stays thin: its work is its collaborators'
+
+
+def test_no_module_does_more_than_one_job() -> None:
+    too_long = {str(path.relative_to(ROOT)): n
+                for name in (*PACKAGES, "bench") for path in (ROOT / name).rglob("*.py")
+                if (n := len(path.read_text().splitlines())) > MAX_MODULE_LINES}
+    assert not too_long, f"over {MAX_MODULE_LINES} lines: {too_long}"
+
+
+def test_the_world_shell_class_is_thin() -> None:
+    import ast
+
+    tree = ast.parse((ROOT / "fleet" / "world" / "shell.py").read_text())
+    node = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "WorldNode")
+    assert node.end_lineno is not None
+    assert node.end_lineno - node.lineno + 1 <= MAX_SHELL_CLASS_LINES

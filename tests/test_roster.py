@@ -134,7 +134,8 @@ def test_a_scheduled_restart_is_asked_for_once_and_the_robot_rejoins_the_barrier
         faults.at(k * DT, 5.0)
     assert launcher.requests == [{"request": "start", "robot": 2, "t": 12.0}]
     assert 2 in roster.active and roster.lost == {}
-    assert events.kinds("robot:2")[-2:] == ["robot_restart_requested", "robot_restarted"]
+    assert events.kinds("robot:2")[-3:] == ["robot_restart_requested", "robot_joined",
+                                            "robot_restarted"]
     assert kills == []
 
 

@@ -75,7 +75,7 @@ def world_record_us(n: int, number: int = 1000) -> dict[str, Any]:
         config = parse_config(column_config(n), f"<bench column {n}>")
         poses = np.zeros((n, 3))
         poses[:, 0] = -np.arange(n, dtype=float)
-        applied = {r: (0.3, 0.0) for r in range(1, n + 1)}
+        applied = (np.full(n, 0.3), np.zeros(n))  # as the shell holds them: arrays
         ellipses = {r: 0.1 for r in range(1, n + 1)}
         leaders = np.arange(n - 1)
         followers, d = leaders + 1, np.ones(n - 1)

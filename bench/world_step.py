@@ -148,34 +148,99 @@ def _column_of(m: int, template: Any) -> Any:
 
 
 def bench_backend_tick(m: int, batches: int = 5, min_batch_s: float = 0.02) -> dict[str, Any]:
-    """`SimWorld.sense` + `SimWorld.actuate` per tick at M robots: the world's whole step
-    (numpy plus the per-robot Python objects it hands to the protocol layer). Best effort:
-    the backend's API evolves, so a failure is reported, not raised."""
+    """The world's whole step per tick at M robots, as the shell drives it: the array path
+    (`SimWorld.sense_arrays`, the rows' `tolist()` the sensor side makes each robot's
+    message from, `SimWorld.actuate_arrays` with the ellipse saturation, from the held
+    command arrays), against both numpy floors, in one run. Beside it, for scale: the dict
+    path (`sense` + `actuate`, one Python object per robot, what the shell used before), and
+    the array path plus the rows the shell writes each tick (`truth`, `formation_errors`
+    and their `tolist()` for the CSV rows and the truth message; the CSV writing itself is
+    `bench.costs.world_record_us`). Best effort: a failure is reported, not raised."""
     try:
         from bench.fleet_runs import column_config
         from fleet.scenario.config import parse_config
         from sim_world.backend import SimWorld
 
-        world = SimWorld(_column_of(m, parse_config(column_config(3), "<bench column>")))
-        commands = {r: (0.3, 0.01) for r in world.robot_ids}
-        state = {"k": 0}
+        config = _column_of(m, parse_config(column_config(3), "<bench column>"))
+        worlds = {name: SimWorld(config) for name in ("arrays", "dicts", "rows", "check")}
+        commands = {r: (0.3, 0.01) for r in worlds["arrays"].robot_ids}
+        held_v, held_w = np.full(m, 0.3), np.full(m, 0.01)
+        state = {"arrays": 0, "dicts": 0, "rows": 0}
 
-        def tick() -> None:
-            k = state["k"]
+        def arrays(name: str = "arrays") -> None:
+            world, k = worlds[name], state[name]
+            sensed = world.sense_arrays(k, k * 0.01)
+            sensed.l.tolist(), sensed.psi.tolist(), sensed.beta.tolist()
+            world.actuate_arrays(held_v, held_w, 0.01)
+            state[name] = k + 1
+
+        def dicts() -> None:
+            world, k = worlds["dicts"], state["dicts"]
             world.sense(k, k * 0.01)
             world.actuate(commands, 0.01)
-            state["k"] = k + 1
+            state["dicts"] = k + 1
+
+        def rows() -> None:
+            world, k = worlds["rows"], state["rows"]
+            sensed = world.sense_arrays(k, k * 0.01)
+            sensed.l.tolist(), sensed.psi.tolist(), sensed.beta.tolist()
+            poses, (x_err, y_err) = world.truth(), world.formation_errors()
+            v, w = world.actuate_arrays(held_v, held_w, 0.01)
+            poses.tolist(), v.tolist(), w.tolist(), x_err.tolist(), y_err.tolist()
+            state["rows"] = k + 1
+
+        # The two paths are one world: the same readings and poses, number for number.
+        check = worlds["check"]
+        for k in range(3):
+            sensed = check.sense_arrays(k, k * 0.01)
+            readings = worlds["dicts"].sense(k, k * 0.01)
+            if [readings[r] for r in check.robot_ids[1:]] != [
+                    (k, k * 0.01, *row) for row in zip(sensed.l.tolist(), sensed.psi.tolist(),
+                                                        sensed.beta.tolist())]:
+                raise AssertionError("SimWorld.sense and sense_arrays disagree")
+            check.actuate_arrays(held_v, held_w, 0.01)
+            worlds["dicts"].actuate(commands, 0.01)
+            if not np.array_equal(check.truth(), worlds["dicts"].truth()):
+                raise AssertionError("SimWorld.actuate and actuate_arrays disagree")
 
         floor_step, floor_rel = UnicycleFloor(m), RelativeFloor(m)
-        poses = world.truth()
+        poses = worlds["arrays"].truth()
         v, w = np.full(m, 0.3), np.full(m, 0.01)
 
         def floor() -> None:
             floor_rel(poses)
             floor_step(poses, v, w, 0.01)
 
-        tick_s, floor_s = _time_pair(tick, floor, batches, min_batch_s)
+        tick_s, floor_s = _time_pair(arrays, floor, batches, min_batch_s)
+        dict_s, floor_s2 = _time_pair(dicts, floor, batches, min_batch_s)
+        rows_s, floor_s3 = _time_pair(rows, floor, batches, min_batch_s)
+        floor_s = statistics.median([floor_s, floor_s2, floor_s3])
         return {"m": m, "backend_tick_s": tick_s, "numpy_floor_s": floor_s,
-                "ratio": tick_s / floor_s}
+                "ratio": tick_s / floor_s,
+                "dict_tick_s": dict_s, "dict_ratio": dict_s / floor_s,
+                "with_rows_s": rows_s, "with_rows_ratio": rows_s / floor_s}
     except Exception as exc:
         return {"m": m, "error": f"{type(exc).__name__}: {exc}"}
+
+
+def main() -> None:
+    """`python -m bench.world_step`: the world's tick at M = 10 .. 10 000, ratios to the
+    numpy floor side by side (goal of issue 14: the array path within 2x at M = 10 000)."""
+    print(f"{'M':>6} {'floor us':>10} {'arrays us':>10} {'ratio':>6} {'dicts us':>10} "
+          f"{'ratio':>6} {'+rows us':>10} {'ratio':>6}")
+    for m in (10, 100, 1000, 10000):
+        b = bench_backend_tick(m)
+        if "error" in b:
+            print(f"{m:>6} error: {b['error']}")
+            continue
+        print(f"{m:>6} {1e6 * b['numpy_floor_s']:>10.1f} {1e6 * b['backend_tick_s']:>10.1f} "
+              f"{b['ratio']:>6.2f} {1e6 * b['dict_tick_s']:>10.1f} {b['dict_ratio']:>6.2f} "
+              f"{1e6 * b['with_rows_s']:>10.1f} {b['with_rows_ratio']:>6.2f}")
+    print("arrays = sense_arrays + the rows' tolist() + actuate_arrays (saturation): what the "
+          "shell calls per tick;\ndicts = sense + actuate (one object per robot, the path "
+          "before); +rows = arrays plus truth, formation_errors and their tolist() for the "
+          "CSV and truth rows")
+
+
+if __name__ == "__main__":
+    main()

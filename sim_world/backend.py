@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from itertools import chain, repeat
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -12,7 +12,7 @@ from fleet.faults import rng_for
 from fleet.scenario.config import RobotSpec, ScenarioConfig
 from fleet.wire.contract import Reading
 from fleet.wire.wheels import rad_s_to_rev_s
-from fleet.world.backend import WorldBackend, WorldKind
+from fleet.world.backend import Applied, Sensed, WorldBackend, WorldKind, readings_of
 from sim_world.drive import DifferentialDrive, DrivenWorld
 from sim_world.kinematics import (
     formation_errors_truth,
@@ -45,15 +45,14 @@ class SimWorld(DrivenWorld, WorldBackend):
         self.kind = WorldKind("kinematic", can_wheels=bool(self.drives), ground_truth=True)
         self._d = np.array([r.d for r in robots[1:]])
 
-    def sense(self, tick: int, t: float) -> dict[int, Reading | None]:
+    def sense_arrays(self, tick: int, t: float) -> Sensed:
         self.t = t
         true = relative_measurements(self.poses, self.leaders, self.followers)
         l_ij, psi, beta = noisy_measurements(self.rng, true, self.noise_std) if self.noisy else true
-        readings: dict[int, Reading | None] = {self.robot_ids[0]: None}
-        # Whole columns into the tuples at once: no Python statement per robot.
-        readings.update(zip(self.robot_ids[1:], map(
-            Reading, repeat(tick), repeat(t), l_ij.tolist(), psi.tolist(), beta.tolist())))
-        return readings
+        return Sensed(l_ij, psi, beta)
+
+    def sense(self, tick: int, t: float) -> dict[int, Reading | None]:
+        return readings_of(self.sense_arrays(tick, t), self.robot_ids, tick, t)
 
     def restore(self, poses: np.ndarray) -> None:
         """Resume from recorded poses (a restarted world). The drives are hardware of their
@@ -63,25 +62,34 @@ class SimWorld(DrivenWorld, WorldBackend):
             drive.left.clear_errors()
             drive.right.clear_errors()
 
+    def actuate_arrays(self, v: np.ndarray | None, w: np.ndarray | None, dt: float
+                       ) -> Applied:
+        if self.drives:
+            if v is not None or w is not None:
+                raise ValueError("SimWorld drives its wheels by CAN frames; got (v, w) arrays")
+            # The wheels' limit V is the physical one: the drivers saturate, not the ellipse.
+            body = [self.drives[r].advance(self.t, dt) for r in self.robot_ids]
+            v_out = np.array([b[0] for b in body])
+            w_out = np.array([b[1] for b in body])
+        else:
+            if v is None or w is None:
+                raise ValueError("SimWorld is driven by (v, w) commands; got none")
+            v_out, w_out, cut = saturate_to_ellipse(v, w, self.a, self.b)
+            self.saturation_counts += cut
+        self.poses = unicycle_step(self.poses, v_out, w_out, dt)
+        return v_out, w_out
+
     def actuate(self, commands: Mapping[int, tuple[float, float]], dt: float
                 ) -> dict[int, tuple[float, float]]:
         self.check_commands(commands)
         if self.drives:
-            # The wheels' limit V is the physical one: the drivers saturate, not the ellipse.
-            body = [self.drives[r].advance(self.t, dt) for r in self.robot_ids]
-            v = np.array([b[0] for b in body])
-            w = np.array([b[1] for b in body])
+            v, w = self.actuate_arrays(None, None, dt)
         else:
             m = len(self.robot_ids)
             vw = np.fromiter(chain.from_iterable(map(commands.__getitem__, self.robot_ids)),
                              float, count=2 * m).reshape(m, 2)
-            v, w, cut = saturate_to_ellipse(vw[:, 0], vw[:, 1], self.a, self.b)
-            self.saturation_counts += cut
-        self.poses = unicycle_step(self.poses, v, w, dt)
+            v, w = self.actuate_arrays(vw[:, 0], vw[:, 1], dt)
         return dict(zip(self.robot_ids, zip(v.tolist(), w.tolist())))
-
-
-
 
     def wheel_report(self) -> dict[int, dict[str, Any]]:
         return {r: {"max_wheel_speed_over_V": d.max_wheel_ratio,

@@ -46,7 +46,7 @@ def _record(out: Path, ticks: int = TICKS, append: bool = False) -> RunRecorder:
         for k in range(first, ticks):
             t = k * config.dt
             poses = np.array([[k, 0.0, 0.1], [k - 1.0, 0.0, 0.2], [k - 2.0, 0.0, 0.3]])
-            applied = {1: (1.0, 0.1), 2: (1.1, 0.2), 3: (1.2, 0.3)}
+            applied = (np.array([1.0, 1.1, 1.2]), np.array([0.1, 0.2, 0.3]))
             e = 0.5 ** k
             errors = (np.array([0.6 * e, 0.6 * e]), np.array([0.8 * e, 0.8 * e]))
             recorder.record_tick(t, poses, applied, errors, {2: 0.5, 3: 0.25},

@@ -95,23 +95,28 @@ class RunRecorder:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def record_tick(self, t: float, poses: np.ndarray, applied: Mapping[int, tuple[float, float]],
+    def record_tick(self, t: float, poses: np.ndarray,
+                    applied: tuple[np.ndarray, np.ndarray],
                     errors: tuple[np.ndarray, np.ndarray], ellipses: Mapping[int, float],
                     sent: Mapping[int, tuple[float, float]] | None = None) -> None:
-        """One tick: poses (N, 3) at t, the applied commands, the pairs' errors, the
-        ellipse value of each follower's command as sent, and the commands as sent."""
+        """One tick: poses (N, 3) at t, the applied (v, w) as arrays, the pairs' errors (all
+        in column order), the ellipse value of each follower's command as sent (NaN for a
+        follower that sent none), and the commands as sent. The rows are made from the
+        arrays' `tolist()`: no numpy scalar per robot."""
         t = round(t, 9)
         self.record_commands(t, sent or {}, flush=False)
-        for n, robot in enumerate(self.config.robots):
-            v, w = applied[robot.id]
-            self._states.writerow([t, robot.id, *poses[n].tolist(), v, w])
-        x_err, y_err = errors
-        for n, pair in enumerate(self.pairs):
-            e = math.hypot(x_err[n], y_err[n])
+        v, w = applied
+        self._states.writerows(
+            [t, robot.id, *pose, v_n, w_n] for robot, pose, v_n, w_n in zip(
+                self.config.robots, poses.tolist(), v.tolist(), w.tolist()))
+        x_err, y_err = errors[0].tolist(), errors[1].tolist()
+        rows = []
+        for pair, x_n, y_n in zip(self.pairs, x_err, y_err):
+            e = math.hypot(x_n, y_n)
             ellipse = ellipses.get(pair.follower, math.nan)
             pair.update(t, e, ellipse)
-            self._errors.writerow([t, pair.leader, pair.follower, float(x_err[n]),
-                                   float(y_err[n]), e, ellipse])
+            rows.append([t, pair.leader, pair.follower, x_n, y_n, e, ellipse])
+        self._errors.writerows(rows)
         self._maybe_flush()
 
     def _maybe_flush(self) -> None:

@@ -2,11 +2,15 @@
 
 Like python-can's `BusABC`, a backend overrides two methods, `sense` and `actuate`; the
 protocol shell (`fleet.world.shell`: Zenoh, the clocks, liveliness, validation, recording) is
-written once and drives any backend.
+written once and drives any backend. The shell calls their array forms, `sense_arrays` and
+`actuate_arrays` (issue 14: no Python object per robot where an array row will do), whose
+defaults wrap the two; a world that computes all robots at once overrides the array forms
+instead and defines the two by them.
 """
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -25,6 +29,36 @@ class WorldKind:
     name: str  # "kinematic", "physics", "hardware", ...
     can_wheels: bool  # robots drive it by CAN frames to motor drivers, not by (v, w)
     ground_truth: bool  # it knows the true poses (a simulator does, hardware does not)
+
+
+@dataclass(frozen=True)
+class Sensed:
+    """Every follower's reading of its leader at one tick, as arrays in column order
+    (`robot_ids[1:]`): what a world computes for all robots at once, with no Python object
+    per robot; the sensor side makes each robot's message from the rows."""
+
+    l: np.ndarray  # (N-1,) m
+    psi: np.ndarray  # (N-1,) rad
+    beta: np.ndarray  # (N-1,) rad
+    #: (N-1,) bool: False where a follower has no reading (its values are then NaN);
+    #: None when every follower has one.
+    present: np.ndarray | None = None
+
+
+#: Each robot's applied (v, w) after its physical limits, as arrays in column order.
+Applied = tuple[np.ndarray, np.ndarray]
+
+
+def readings_of(sensed: Sensed, robot_ids: tuple[int, ...], tick: int, t: float
+                ) -> dict[int, Reading | None]:
+    """The `sense` form of `Sensed`: one `Reading` per follower, None for the head."""
+    readings: dict[int, Reading | None] = {robot_ids[0]: None}
+    present = None if sensed.present is None else sensed.present.tolist()
+    for n, (robot, l_n, psi_n, beta_n) in enumerate(zip(
+            robot_ids[1:], sensed.l.tolist(), sensed.psi.tolist(), sensed.beta.tolist())):
+        readings[robot] = None if present is not None and not present[n] else Reading(
+            tick, t, l_n, psi_n, beta_n)
+    return readings
 
 
 class WorldBackend(ABC):
@@ -49,6 +83,34 @@ class WorldBackend(ABC):
         no other: with `kind.can_wheels` it is empty, the wheels move by what the drivers took
         through `deliver_frames`, and a backend given a command anyway refuses it
         (`check_commands`), so that no argument is ever silently ignored."""
+
+    def sense_arrays(self, tick: int, t: float) -> Sensed:
+        """`sense` as arrays: what the shell calls each tick. This default wraps `sense` (a
+        world that reads its robots one by one, e.g. hardware); a world that computes all
+        of them at once overrides it and defines `sense` by `readings_of`. The readings
+        are of tick `tick` at time `t`."""
+        readings = self.sense(tick, t)
+        got = [readings.get(r) for r in self.robot_ids[1:]]
+        values = np.array([(math.nan,) * 3 if g is None else (g.l, g.psi, g.beta) for g in got],
+                          dtype=float).reshape(len(got), 3)
+        present = np.array([g is not None for g in got], dtype=bool)
+        return Sensed(values[:, 0], values[:, 1], values[:, 2],
+                      None if present.all() else present)
+
+    def actuate_arrays(self, v: np.ndarray | None, w: np.ndarray | None, dt: float
+                       ) -> Applied | None:
+        """`actuate` as arrays in column order: what the shell calls each tick. v, w are
+        None with `kind.can_wheels` (the drivers move the wheels), else every robot's
+        command (read only). Returns the applied (v, w), or None if the world does not say
+        it for every robot (a gateway without ground truth). This default wraps `actuate`;
+        a world that steps all robots at once overrides it and defines `actuate` by it."""
+        commands = {} if v is None or w is None else dict(
+            zip(self.robot_ids, zip(v.tolist(), w.tolist())))
+        applied = self.actuate(commands, dt)
+        if not all(r in applied for r in self.robot_ids):
+            return None
+        rows = np.array([applied[r] for r in self.robot_ids], dtype=float)
+        return rows[:, 0].copy(), rows[:, 1].copy()
 
     def truth(self) -> np.ndarray | None:
         """Ground-truth poses (N, 3) if the world knows them (a simulator does)."""

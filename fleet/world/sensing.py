@@ -4,7 +4,7 @@ its faulty link, one envelope per robot per tick."""
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Collection, Mapping
+from collections.abc import Callable, Collection
 from typing import Any
 
 import zenoh
@@ -15,6 +15,7 @@ from fleet.node.links import LinkCounters, OutLink
 from fleet.node.session import MSGPACK
 from fleet.scenario.config import ScenarioConfig
 from fleet.wire.contract import Keys, Reading, SensorMsg, encode_sensor, sensor_link
+from fleet.world.backend import Sensed
 
 
 class SensorSide:
@@ -40,23 +41,32 @@ class SensorSide:
             self.links[robot] = OutLink(name, pub, counters,
                                         build_link(plan, name, config.seed))
 
-    def publish(self, readings: Mapping[int, Reading | None], k: int, t: float,
-                active: Collection[int]) -> None:
-        """Faults run on the tick clock t: simulated time in lockstep, and in realtime the
-        ticks follow the wall clock."""
-        for robot, out in self.links.items():
-            reading = self._faulty(robot, readings.get(robot), t)
-            lead_expected = robot - 1 in active
-            def envelope(due: tuple[Reading, ...], expected: bool = lead_expected) -> bytes:
-                return encode_sensor(SensorMsg(k, t, due, expected))
+    def publish(self, sensed: Sensed, k: int, t: float, active: Collection[int]) -> None:
+        """One message per robot (the head's carries no reading), made from the rows of
+        the arrays. Faults run on the tick clock t: simulated time in lockstep, and in
+        realtime the ticks follow the wall clock."""
+        # Two envelopes per tick, by whether the robot's leader is in the barrier.
+        envelope = {expected: self._envelope(k, t, expected) for expected in (False, True)}
+        links = iter(self.links.items())
+        head, head_out = next(links)
+        head_out.send(None, t, envelope[head - 1 in active])
+        present = None if sensed.present is None else sensed.present.tolist()
+        for n, ((robot, out), l_ij, psi, beta) in enumerate(zip(
+                links, sensed.l.tolist(), sensed.psi.tolist(), sensed.beta.tolist())):
+            reading = None
+            if present is None or present[n]:
+                faults = self.faults.get(robot)
+                if faults is None:
+                    reading = Reading(k, t, l_ij, psi, beta)
+                else:
+                    got = faults.apply((l_ij, psi, beta), t)
+                    if got is not None:
+                        reading = Reading(k, t, max(0.0, got[0]), got[1], got[2])
+            out.send(reading, t, envelope[robot - 1 in active])
 
-            out.send(reading, t, envelope)
-
-    def _faulty(self, robot: int, reading: Reading | None, t: float) -> Reading | None:
-        faults = self.faults.get(robot)
-        if faults is None or reading is None:
-            return reading
-        out = faults.apply((reading.l, reading.psi, reading.beta), t)
-        if out is None:
-            return None
-        return Reading(reading.tick, reading.t, max(0.0, out[0]), out[1], out[2])
+    @staticmethod
+    def _envelope(k: int, t: float, lead_expected: bool
+                  ) -> Callable[[tuple[Reading, ...]], bytes]:
+        def envelope(due: tuple[Reading, ...]) -> bytes:
+            return encode_sensor(SensorMsg(k, t, due, lead_expected))
+        return envelope

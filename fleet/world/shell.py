@@ -258,7 +258,7 @@ class WorldNode:
             t = k * dt
             self.answers.open(k)
             self.faults.at(t, startup_timeout if lockstep else 0.0)
-            sensors.publish(self.backend.sense(k, t), k, t, self.roster.active)
+            sensors.publish(self.backend.sense_arrays(k, t), k, t, self.roster.active)
             if lockstep:
                 # `active` shrinks when a robot dies mid-tick: the tick ends without it.
                 if not self._wait(self.answers.complete, self.config.tick_timeout):

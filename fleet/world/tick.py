@@ -9,6 +9,8 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
+import numpy as np
+
 from fleet.runfolder.writer import RunRecorder
 from fleet.scenario.config import ScenarioConfig
 from fleet.scenario.constraints import ellipse_value
@@ -25,31 +27,39 @@ PROGRESS_EVERY = 50  # ticks between progress lines to the launcher
 
 class HeldCommands:
     """The command each robot's wheels hold: the newest heard (by its `t`), kept until a
-    newer one comes, so that a lost or late message leaves the last one applied."""
+    newer one comes, so that a lost or late message leaves the last one applied. Held as
+    arrays in column order, as the backend takes them (`WorldBackend.actuate_arrays`)."""
 
     def __init__(self, robot_ids: tuple[int, ...]) -> None:
         self.robot_ids = robot_ids
-        self.by_robot = {r: Command(-1, -math.inf, 0.0, 0.0) for r in robot_ids}
+        self.index = {r: n for n, r in enumerate(robot_ids)}
+        m = len(robot_ids)
+        self.tick = np.full(m, -1, dtype=np.int64)
+        self.t = np.full(m, -math.inf)
+        self.v = np.zeros(m)
+        self.w = np.zeros(m)
 
     def tick_of(self, robot: int) -> int:
         """The tick of the command the robot's next one would replace (issue 15)."""
-        return self.by_robot[robot].tick
+        return int(self.tick[self.index[robot]])
+
+    def _hold(self, robot: int, command: Command) -> None:
+        n = self.index[robot]
+        self.tick[n], self.t[n], self.v[n], self.w[n] = command
 
     def take(self, robot: int, msg: CommandMsg) -> None:
         fresh = newest(msg.commands)
-        if fresh is not None and fresh.t >= self.by_robot[robot].t:
-            self.by_robot[robot] = fresh
+        if fresh is not None and fresh.t >= self.t[self.index[robot]]:
+            self._hold(robot, fresh)
 
     def stand(self, robot: int, tick: int, t: float) -> None:
         """A dead robot's wheels get no more commands: it stands where it died."""
-        self.by_robot[robot] = Command(tick, t, 0.0, 0.0)
+        self._hold(robot, Command(tick, t, 0.0, 0.0))
 
     def restore(self, tick: int, t: float, applied: Mapping[int, tuple[float, float]]) -> None:
         """A resumed world: every robot holds what it applied at the last recorded tick."""
-        self.by_robot = {r: Command(tick, t, *applied[r]) for r in self.robot_ids}
-
-    def commands(self) -> dict[int, tuple[float, float]]:
-        return {r: (c.v, c.w) for r, c in self.by_robot.items()}
+        for robot in self.robot_ids:
+            self._hold(robot, Command(tick, t, *applied[robot]))
 
 
 class TickStep:
@@ -81,15 +91,16 @@ class TickStep:
                 sent[robot] = msg.sent
                 ellipses[robot] = ellipse_value(msg.sent[0], msg.sent[1], spec.a, spec.b)
         poses, errors = backend.truth(), backend.formation_errors()
-        applied = backend.actuate({} if self.can is not None else self.held.commands(),
-                                  config.dt)
+        applied = (backend.actuate_arrays(None, None, config.dt) if self.can is not None
+                   else backend.actuate_arrays(self.held.v, self.held.w, config.dt))
         if self.can is not None:
             self.can.publish_driver_frames(tick, t + config.dt)
         self.tick_walls.append(time.perf_counter())
         if poses is not None and errors is not None:
-            self.recorder.record_tick(t, poses, applied, errors,
-                                      {r: ellipses.get(r, math.nan) for r in backend.robot_ids},
-                                      sent)
+            if applied is None:
+                raise ValueError(f"{type(backend).__name__} knows the poses but did not say "
+                                 f"every robot's applied (v, w)")
+            self.recorder.record_tick(t, poses, applied, errors, ellipses, sent)
             # One message per tick for observers (recorder, viewer): poses live only here.
             self.truth.put(encode_truth(truth_message(
                 config, tick, t, poses, applied, sent, errors, self.events.take())))

@@ -16,20 +16,18 @@ from fleet.wire.truth_msg import TruthError, TruthMsg, TruthRobot
 
 
 def truth_message(config: ScenarioConfig, tick: int, t: float, poses: np.ndarray,
-                  applied: Mapping[int, tuple[float, float]],
+                  applied: tuple[np.ndarray, np.ndarray],
                   sent: Mapping[int, tuple[float, float]],
                   errors: tuple[np.ndarray, np.ndarray], events: Sequence[str] = ()
                   ) -> TruthMsg:
-    """Poses (N, 3) at t in column order, the applied and the sent commands, the pairs'
-    ground-truth (x_ij, y_ij) in column order (as `WorldBackend.formation_errors`)."""
-    robots = []
-    for n, spec in enumerate(config.robots):
-        x, y, theta = (float(q) for q in poses[n])
-        v, w = applied[spec.id]
-        robots.append(TruthRobot(spec.id, x, y, theta, float(v), float(w),
-                                 sent.get(spec.id), float(spec.a), float(spec.b),
-                                 float(spec.d or 0.0)))
-    x_err, y_err = errors
-    pairs = tuple(TruthError(spec.id - 1, spec.id, float(x_err[n]), float(y_err[n]))
-                  for n, spec in enumerate(config.robots[1:]))
-    return TruthMsg(tick, round(t, 9), tuple(robots), pairs, tuple(events))
+    """Poses (N, 3) at t, the applied (v, w) arrays, the pairs' ground-truth (x_ij, y_ij)
+    (as `WorldBackend.formation_errors`), all in column order; the sent commands by robot."""
+    v, w = applied
+    robots = tuple(
+        TruthRobot(spec.id, x, y, theta, v_n, w_n, sent.get(spec.id), float(spec.a),
+                   float(spec.b), float(spec.d or 0.0))
+        for spec, (x, y, theta), v_n, w_n in zip(config.robots, poses.tolist(), v.tolist(),
+                                                 w.tolist()))
+    pairs = tuple(TruthError(spec.id - 1, spec.id, x_n, y_n) for spec, x_n, y_n in zip(
+        config.robots[1:], errors[0].tolist(), errors[1].tolist()))
+    return TruthMsg(tick, round(t, 9), robots, pairs, tuple(events))

@@ -15,6 +15,7 @@ from fleet.wire.wheels import rad_s_to_rev_s
 from fleet.world.backend import Applied, Sensed, WorldBackend, WorldKind, readings_of
 from sim_world.drive import DifferentialDrive, DrivenWorld
 from sim_world.kinematics import (
+    errors_from_measurements,
     formation_errors_truth,
     noisy_measurements,
     relative_measurements,
@@ -44,10 +45,15 @@ class SimWorld(DrivenWorld, WorldBackend):
         self.drives = {r.id: _drive(r, config) for r in robots} if config.can.enabled else {}
         self.kind = WorldKind("kinematic", can_wheels=bool(self.drives), ground_truth=True)
         self._d = np.array([r.d for r in robots[1:]])
+        # The true (l, psi, beta) of the poses they were measured on (`sense_arrays`).
+        self._true: tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
 
     def sense_arrays(self, tick: int, t: float) -> Sensed:
         self.t = t
         true = relative_measurements(self.poses, self.leaders, self.followers)
+        # The shell asks for the errors of these same poses before it actuates: kept, they
+        # cost no second pass over the column (`formation_errors`).
+        self._true = (self.poses, true)
         l_ij, psi, beta = noisy_measurements(self.rng, true, self.noise_std) if self.noisy else true
         return Sensed(l_ij, psi, beta)
 
@@ -103,6 +109,9 @@ class SimWorld(DrivenWorld, WorldBackend):
         return self.poses.copy()
 
     def formation_errors(self) -> tuple[np.ndarray, np.ndarray]:
+        kept = self._true
+        if kept is not None and kept[0] is self.poses:  # not stepped or restored since
+            return errors_from_measurements(kept[1][0], kept[1][1], self._d)
         return formation_errors_truth(self.poses, self.leaders, self.followers, self._d)
 
     def saturations(self) -> dict[int, int]:

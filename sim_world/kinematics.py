@@ -56,6 +56,12 @@ def formation_errors_truth(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth (x_ij, y_ij): the leader's position in the follower's frame O_j xy."""
     l_ij, psi, _ = relative_measurements(poses, leaders, followers)
+    return errors_from_measurements(l_ij, psi, d)
+
+
+def errors_from_measurements(l_ij: np.ndarray, psi: np.ndarray, d: np.ndarray
+                             ) -> tuple[np.ndarray, np.ndarray]:
+    """(x_ij, y_ij) from the true (l_ij, psi_ij): x = l cos(psi) - d, y = l sin(psi)."""
     return l_ij * np.cos(psi) - d, l_ij * np.sin(psi)
 
 
@@ -84,5 +90,7 @@ def saturate_to_ellipse(
     """
     value = ellipse_value(v, w, a, b)
     saturated = value > 1.0
+    if not saturated.any():  # most ticks: the same numbers as a scale of 1, in fewer passes
+        return v.copy(), w.copy(), saturated
     scale = np.where(saturated, 1.0 / np.sqrt(np.maximum(value, 1.0)), 1.0)
     return v * scale, w * scale, saturated

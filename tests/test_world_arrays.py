@@ -104,3 +104,20 @@ def test_held_commands_keep_the_newest_by_t_and_a_dead_robot_stands() -> None:
     held.restore(9, 0.09, {1: (0.1, 0.2), 2: (0.3, 0.4), 3: (0.5, 0.6)})
     assert held.v.tolist() == [0.1, 0.3, 0.5] and held.tick_of(3) == 9
 
+
+
+def test_simworld_errors_are_of_the_poses_now_whether_or_not_it_sensed_them(
+        paper_config: ScenarioConfig) -> None:
+    sensing, fresh = SimWorld(paper_config), SimWorld(paper_config)
+    for k in range(3):
+        sensing.sense_arrays(k, k * DT)  # keeps its true measurements for the errors
+        assert all(np.array_equal(a, b) for a, b in zip(sensing.formation_errors(),
+                                                        fresh.formation_errors()))
+        for world in (sensing, fresh):
+            world.actuate_arrays(np.array([0.5, 0.4, 0.3]), np.array([0.1, 0.0, -0.1]), DT)
+        assert all(np.array_equal(a, b) for a, b in zip(sensing.formation_errors(),
+                                                        fresh.formation_errors()))
+    sensing.restore(np.zeros((3, 3)))
+    fresh.restore(np.zeros((3, 3)))
+    assert all(np.array_equal(a, b) for a, b in zip(sensing.formation_errors(),
+                                                    fresh.formation_errors()))

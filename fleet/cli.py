@@ -74,13 +74,40 @@ def _robot_id(text: str) -> int | str:
         raise argparse.ArgumentTypeError(f"expected an integer or auto, got {text!r}") from None
 
 
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
+class _Version(argparse.Action):
+    """`--version`, the installed distribution's: importlib.metadata is read only when it is
+    asked for, since every process of a run builds this parser (issue 14: importing it costs
+    each robot ~4.6 MiB)."""
 
-    try:
-        return version("column-fleet")
-    except PackageNotFoundError:  # run from a checkout that was never installed
-        return "unknown (not installed)"
+    def __init__(self, option_strings: list[str], dest: str = argparse.SUPPRESS,
+                 default: Any = argparse.SUPPRESS, help: str | None = None) -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            text = version("column-fleet")
+        except PackageNotFoundError:  # run from a checkout that was never installed
+            text = "unknown (not installed)"
+        print(f"fleet {text}")
+        parser.exit(0)
+
+
+COMPLETION_SHELLS = ("bash", "zsh", "tcsh")  # what shtab writes
+
+
+class _PrintCompletion(argparse.Action):
+    """`--print-completion SHELL`: shtab is imported only when it is asked for (issue 14:
+    with the hashlib it loads, ~9 MiB in every robot process, which builds this parser)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        import shtab
+
+        print(shtab.complete(parser, values))
+        parser.exit(0)
 
 
 def _add_package_commands(sub: Any) -> None:
@@ -122,11 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="fleet", description="Column formation control as a multi-process fleet over Zenoh")
     _global_options(parser, top=True)
-    parser.add_argument("--version", action="version", version=f"fleet {_version()}")
-    import shtab
-
-    shtab.add_argument_to(parser, "--print-completion", help="print a shell completion script "
-                                                             "(bash, zsh, tcsh)")
+    parser.add_argument("--version", action=_Version, help="print the version and exit")
+    parser.add_argument("--print-completion", choices=COMPLETION_SHELLS, action=_PrintCompletion,
+                        help="print a shell completion script (bash, zsh, tcsh)")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("run", help="run a scenario: the world and every robot as processes")

@@ -22,14 +22,16 @@ the CLI loads a scenario, does, raising `PluginError` with the rule and the valu
 from __future__ import annotations
 
 import importlib
-import importlib.metadata
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from robots.api import ControllerFactory, FollowerSpec, GuardedLaw
 from robots.control import BUILTIN_FACTORIES
 from robots.predictive import create_predictive_controller
 from robots.trajectory import TRAJECTORY_KINDS, Trajectory, create_trajectory
+
+if TYPE_CHECKING:
+    from importlib.metadata import EntryPoint
 
 GROUPS = {"controller": "column_fleet.controllers", "trajectory": "column_fleet.trajectories",
           "world": "column_fleet.worlds"}
@@ -49,8 +51,12 @@ class PluginError(ValueError):
         self.rule = rule
 
 
-def _entry_points(what: str) -> dict[str, importlib.metadata.EntryPoint]:
-    return {ep.name: ep for ep in importlib.metadata.entry_points(group=GROUPS[what])}
+def _entry_points(what: str) -> dict[str, EntryPoint]:
+    # Imported here: importlib.metadata costs every robot process ~4.6 MiB (issue 14), and a
+    # robot of built-in names never looks a plugin up.
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=GROUPS[what])}
 
 
 def _builtins(what: str) -> tuple[str, ...]:

@@ -12,7 +12,6 @@ import dataclasses
 import math
 import re
 from collections.abc import Callable, Iterable, Mapping
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
@@ -268,6 +267,8 @@ def _plugin_trajectory(value: dict[str, Any], key: str, source: str) -> dict[str
     """A trajectory kind of a plugin: ``python`` (with entry) or an entry point of
     column_fleet.trajectories. Its keys are its own; the registry builds it in the loading
     step."""
+    from importlib.metadata import entry_points  # only for a kind not built in (issue 14)
+
     kind = value.get("kind")
     plugins = sorted(ep.name for ep in entry_points(group="column_fleet.trajectories"))
     if kind == "python" or kind in plugins:

@@ -12,7 +12,6 @@ import importlib.util
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
-from importlib.metadata import entry_points
 from typing import Any
 
 WORLD_KINDS = ("kinematic", "mujoco")
@@ -84,6 +83,8 @@ def read_world(value: Any) -> WorldSpec:
         value = {"kind": value}
     if not isinstance(value, Mapping):
         raise WorldSpecError("world", f"must be a mapping such as {{kind: mujoco}}, got {value!r}")
+    from importlib.metadata import entry_points  # here: ~4.6 MiB in each robot (issue 14)
+
     kind = value.get("kind", "kinematic")
     plugins = sorted(ep.name for ep in entry_points(group="column_fleet.worlds"))
     if kind in plugins and kind not in WORLD_KINDS:  # an installed world (fleet/worlds.py)

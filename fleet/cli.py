@@ -74,28 +74,23 @@ def _robot_id(text: str) -> int | str:
         raise argparse.ArgumentTypeError(f"expected an integer or auto, got {text!r}") from None
 
 
-class _Version(argparse.Action):
+class _Version(argparse._VersionAction):
     """`--version`, the installed distribution's: importlib.metadata is read only when it is
     asked for, since every process of a run builds this parser (issue 14: importing it costs
     each robot ~4.6 MiB)."""
-
-    def __init__(self, option_strings: list[str], dest: str = argparse.SUPPRESS,
-                 default: Any = argparse.SUPPRESS, help: str | None = None) -> None:
-        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
 
     def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
                  values: Any, option_string: str | None = None) -> None:
         from importlib.metadata import PackageNotFoundError, version
 
         try:
-            text = version("column-fleet")
+            self.version = f"fleet {version('column-fleet')}"
         except PackageNotFoundError:  # run from a checkout that was never installed
-            text = "unknown (not installed)"
-        print(f"fleet {text}")
-        parser.exit(0)
+            self.version = "fleet unknown (not installed)"
+        super().__call__(parser, namespace, values, option_string)
 
 
-COMPLETION_SHELLS = ("bash", "zsh", "tcsh")  # what shtab writes
+COMPLETION_SHELLS = ("bash", "zsh", "tcsh", "fish", "powershell")  # shtab 1.14's; checked on use
 
 
 class _PrintCompletion(argparse.Action):
@@ -106,6 +101,9 @@ class _PrintCompletion(argparse.Action):
                  values: Any, option_string: str | None = None) -> None:
         import shtab
 
+        if values not in shtab.SUPPORTED_SHELLS:
+            parser.error(f"--print-completion: shtab {shtab.__version__} writes "
+                         f"{', '.join(shtab.SUPPORTED_SHELLS)}, not {values}")
         print(shtab.complete(parser, values))
         parser.exit(0)
 
@@ -149,7 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="fleet", description="Column formation control as a multi-process fleet over Zenoh")
     _global_options(parser, top=True)
-    parser.add_argument("--version", action=_Version, help="print the version and exit")
+    parser.add_argument("--version", action=_Version)
     parser.add_argument("--print-completion", choices=COMPLETION_SHELLS, action=_PrintCompletion,
                         help="print a shell completion script (bash, zsh, tcsh)")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)

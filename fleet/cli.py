@@ -74,13 +74,38 @@ def _robot_id(text: str) -> int | str:
         raise argparse.ArgumentTypeError(f"expected an integer or auto, got {text!r}") from None
 
 
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
+class _Version(argparse._VersionAction):
+    """`--version`, the installed distribution's: importlib.metadata is read only when it is
+    asked for, since every process of a run builds this parser (issue 14: importing it costs
+    each robot ~4.6 MiB)."""
 
-    try:
-        return version("column-fleet")
-    except PackageNotFoundError:  # run from a checkout that was never installed
-        return "unknown (not installed)"
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            self.version = f"fleet {version('column-fleet')}"
+        except PackageNotFoundError:  # run from a checkout that was never installed
+            self.version = "fleet unknown (not installed)"
+        super().__call__(parser, namespace, values, option_string)
+
+
+COMPLETION_SHELLS = ("bash", "zsh", "tcsh", "fish", "powershell")  # shtab 1.14's; checked on use
+
+
+class _PrintCompletion(argparse.Action):
+    """`--print-completion SHELL`: shtab is imported only when it is asked for (issue 14:
+    with the hashlib it loads, ~9 MiB in every robot process, which builds this parser)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        import shtab
+
+        if values not in shtab.SUPPORTED_SHELLS:
+            parser.error(f"--print-completion: shtab {shtab.__version__} writes "
+                         f"{', '.join(shtab.SUPPORTED_SHELLS)}, not {values}")
+        print(shtab.complete(parser, values))
+        parser.exit(0)
 
 
 def _add_package_commands(sub: Any) -> None:
@@ -122,11 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="fleet", description="Column formation control as a multi-process fleet over Zenoh")
     _global_options(parser, top=True)
-    parser.add_argument("--version", action="version", version=f"fleet {_version()}")
-    import shtab
-
-    shtab.add_argument_to(parser, "--print-completion", help="print a shell completion script "
-                                                             "(bash, zsh, tcsh)")
+    parser.add_argument("--version", action=_Version)
+    parser.add_argument("--print-completion", choices=COMPLETION_SHELLS, action=_PrintCompletion,
+                        help="print a shell completion script (bash, zsh, tcsh)")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("run", help="run a scenario: the world and every robot as processes")

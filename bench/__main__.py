@@ -21,7 +21,14 @@ from pathlib import Path
 from typing import Any
 
 from bench.costs import robot_hop_us, thread_handoff_us, world_record_us
-from bench.fleet_runs import fleet_lockstep_tick, paper_end_to_end, realtime_at_scale
+from bench.fleet_runs import (
+    compare_topologies,
+    fleet_lockstep_tick,
+    paper_end_to_end,
+    realtime_100,
+    realtime_at_scale,
+    topology_table,
+)
 from bench.floor import fleet_message_sizes, run_floor
 from bench.goals import goal_table
 from bench.procs import ROOT
@@ -182,6 +189,7 @@ def run_all(quick: bool, work: Path, log: Any, baseline: Path | None = None
                                        baseline=baseline)
         log("lockstep, 16-robot column")
         results["column16"] = fleet_lockstep_tick(16, 5.0, work)
+        results["topologies"] = compare_topologies(16, 2, 5.0, work, log)
     results["cpu_per_tick"] = ([] if quick else
                                [cpu_per_tick(3, work, log, 200, 3000),
                                 cpu_per_tick(20, work, log, 200, 1500)])
@@ -202,6 +210,8 @@ def run_all(quick: bool, work: Path, log: Any, baseline: Path | None = None
     for n in rt_sizes:
         log(f"realtime N={n}")
         results["realtime"].append(realtime_at_scale(n, 1.0 if quick else 4.0, work))
+    if not quick:
+        results["realtime100"] = realtime_100(work, log)
     # Not in --quick: the smoke run has a time budget, and bench.physics has its own --quick.
     if not quick and importlib.util.find_spec("mujoco") is not None:
         from bench import physics
@@ -315,6 +325,18 @@ def table(results: dict[str, Any]) -> str:
                  "over the simulation / its wall time; startup = summary wall_time_s.startup,"
                  " from the world's session open; cmd->alive = from the command, by "
                  "events.jsonl)")
+    if results.get("topologies"):
+        lines += ["", *topology_table(results["topologies"], 0.01)]
+    r100 = results.get("realtime100")
+    if r100 and "error" not in r100:
+        lines += ["", f"7. realtime, 100 robots, dt = {r100['dt']:g} s, through the router: "
+                      f"{r100['late_pct']:.2f} % late (worst robot "
+                      f"{r100['worst_robot_late_pct']:.2f} %), command -> all alive "
+                      f"{_s(r100.get('command_to_all_alive_s'))} s, start-up "
+                      f"{r100['startup_s']:.2f} s, {r100['rss_per_robot_mib']:.1f} MiB per robot,"
+                      f" {r100['cpu_cores_during_simulation']:.2f} cores"]
+    elif r100:
+        lines += ["", f"7. realtime, 100 robots through the router: {r100['error']}"]
     lines += ["", goal_table(results)]
     if "physics" in results:
         from bench import physics

@@ -29,7 +29,7 @@ D = 1.0
 
 def column_config(n: int, *, dt: float = 0.01, duration: float = 5.0,
                   clock: str = "lockstep", name: str | None = None,
-                  zenoh_mode: str = "auto") -> dict[str, Any]:
+                  zenoh_mode: str = "auto", topology: str = "auto") -> dict[str, Any]:
     """An N-robot column scenario as a YAML-ready mapping (see configs/paper.yaml)."""
     if n < 2:
         raise ValueError(f"a column needs at least 2 robots, got {n}")
@@ -43,7 +43,10 @@ def column_config(n: int, *, dt: float = 0.01, duration: float = 5.0,
                        "a": FOLLOWER_A0 + step * (j - 2), "b": B, "d": D,
                        "noise": {"l": 0.0, "psi": 0.0, "beta": 0.0}})
     return {"name": name or f"bench-column-{n}", "seed": 0, "clock": clock, "dt": dt,
-            "duration": duration, "controller": "paper", "zenoh": {"mode": zenoh_mode},
+            "duration": duration, "controller": "paper",
+            # (no topology key when auto: an older tree, `--baseline`, knows none)
+            "zenoh": {"mode": zenoh_mode, **({} if topology == "auto" else
+                                             {"topology": topology})},
             "robots": robots}
 
 
@@ -102,22 +105,24 @@ def run_fleet_cli(config: Path, out_dir: Path, extra: list[str], timeout: float,
 
 
 def fleet_lockstep_tick(n: int, duration: float, work: Path, timeout: float = 300.0,
-                        root: Path = ROOT) -> dict[str, Any]:
+                        root: Path = ROOT, topology: str | None = None) -> dict[str, Any]:
     """The fleet's mean lockstep tick at N robots: wall_time_s.simulation / ticks.
 
-    The fleet exposes no per-tick wall times (summary.json has the simulation's total, the
-    CSVs carry simulated time only), so only the mean is reported.
+    Peers by default, as the floor is (the same topology on both sides of the ratio);
+    `topology` (mesh, router, chain) runs that one instead (`fleet run --topology`).
     """
     tag = f"n{n}-{time.monotonic_ns()}"
-    # Peers, as the floor is: the same topology on both sides of the ratio.
-    config = write_column_config(work / f"{tag}.yaml", n, duration=duration, zenoh_mode="peer")
-    wall, summary = run_fleet_cli(config, work / tag, ["--no-figures"], timeout, root)
+    config = write_column_config(work / f"{tag}.yaml", n, duration=duration,
+                                 zenoh_mode="peer" if topology is None else "auto")
+    extra = ["--no-figures", *(() if topology is None else ("--topology", topology))]
+    wall, summary = run_fleet_cli(config, work / tag, extra, timeout, root)
     ticks = summary["ticks_completed"]
     if summary["outcome"] != "completed" or ticks <= 0:
         raise RuntimeError(f"fleet N={n}: {summary['outcome']}: {summary.get('error')}")
     sim = summary["wall_time_s"]["simulation"]
     timeouts = sum(summary["world"].get("tick_timeouts", {}).values())
-    out = {"n": n, "ticks": ticks, "simulation_s": sim, "mean_tick_s": sim / ticks,
+    out = {"n": n, "topology": topology or "mesh", "ticks": ticks, "simulation_s": sim,
+           "mean_tick_s": sim / ticks,
            "startup_s": summary["wall_time_s"]["startup"], "command_wall_s": wall,
            "tick_timeouts": timeouts}
     per_tick = summary.get("tick_wall_ms")  # the world's own tick-to-tick wall times
@@ -165,13 +170,15 @@ def paper_end_to_end(work: Path, duration: float | None = None, timeout: float =
 
 
 def realtime_at_scale(n: int, duration: float, work: Path, dt: float = 0.02,
-                      timeout: float = 300.0) -> dict[str, Any]:
+                      timeout: float = 300.0, topology: str | None = None) -> dict[str, Any]:
     """``fleet run --clock realtime`` at period dt: % late commands, robot RSS, fleet CPU.
 
     While it runs, /proc is sampled: VmRSS of every robot process (largest seen) and
     utime + stime of every process of the fleet over the simulation (first sample after
     states.csv has rows past its header, last sample before summary.json appears). The
     whole command's CPU (every process, start to exit) is getrusage(RUSAGE_CHILDREN).
+    `topology` (mesh, router, chain) is passed as `fleet run --topology`, else the
+    scenario's `auto` decides.
     """
     tag = f"rt-n{n}-{time.monotonic_ns()}"
     config = write_column_config(work / f"{tag}.yaml", n, dt=dt, duration=duration,
@@ -186,7 +193,8 @@ def realtime_at_scale(n: int, duration: float, work: Path, dt: float = 0.02,
     try:
         t0, t0_wall = time.perf_counter(), time.time()
         proc = start(["-m", "fleet", "run", str(config), "--out", str(out_dir), "--quiet",
-                      "--no-figures"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                      "--no-figures", *(() if topology is None else ("--topology", topology))],
+                     stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         deadline = time.monotonic() + timeout
         while proc.poll() is None and time.monotonic() < deadline:
             simulating = (_size(out_dir / "states.csv") > FIRST_ROWS_BYTES
@@ -223,7 +231,8 @@ def realtime_at_scale(n: int, duration: float, work: Path, dt: float = 0.02,
     cpu_sim = sum(cpu_last[p] - cpu_first[p] for p in cpu_last)
     cpu_total = (usage1.ru_utime + usage1.ru_stime) - (usage0.ru_utime + usage0.ru_stime)
     return {
-        "n": n, "dt": dt, "ticks": ticks, "command_wall_s": wall,
+        "n": n, "dt": dt, "topology": topology or "auto", "ticks": ticks,
+        "command_wall_s": wall,
         "late_pct": 100.0 * total_missing / (ticks * n) if ticks else float("nan"),
         "worst_robot_late_pct": 100.0 * max(missing.values(), default=0) / ticks
         if ticks else float("nan"),
@@ -236,3 +245,56 @@ def realtime_at_scale(n: int, duration: float, work: Path, dt: float = 0.02,
         "command_to_all_alive_s": command_to_all_alive(out_dir, t0_wall),
         "nproc": os.cpu_count(),
     }
+
+
+TOPOLOGIES = ("mesh", "router", "chain")
+
+
+def compare_topologies(n: int, reps: int, duration: float, work: Path, log: Any
+                       ) -> list[dict[str, Any]]:
+    """The lockstep tick of an N-robot column in each topology, alternating (mesh, router,
+    chain, mesh, ...) so that the machine's load hits all three alike."""
+    runs: dict[str, list[dict[str, Any]]] = {t: [] for t in TOPOLOGIES}
+    for rep in range(reps):
+        for topology in TOPOLOGIES:
+            log(f"topology N={n} rep {rep + 1}/{reps}: {topology}")
+            runs[topology].append(fleet_lockstep_tick(n, duration, work, topology=topology))
+    out = []
+    for topology, rows in runs.items():
+        mean = sum(r["simulation_s"] for r in rows) / sum(r["ticks"] for r in rows)
+        out.append({"topology": topology, "n": n, "runs": len(rows), "mean_ms": 1e3 * mean,
+                    "run_means_ms": [1e3 * r["mean_tick_s"] for r in rows],
+                    "p50_ms": [1e3 * r["p50_tick_s"] for r in rows if "p50_tick_s" in r],
+                    "tick_timeouts": sum(r["tick_timeouts"] for r in rows)})
+    return out
+
+
+def topology_table(rows: list[dict[str, Any]], dt: float) -> list[str]:
+    if not rows:
+        return []
+    lines = [f"6. topology, lockstep, {rows[0]['n']}-robot column (alternating runs), ms per "
+             "tick",
+             f"{'topology':>9} {'mean':>8} {'runs (mean each)':>24} {'p50 each':>18} "
+             f"{'x real time':>12}"]
+    for r in rows:
+        each = " / ".join(f"{x:.2f}" for x in r["run_means_ms"])
+        p50 = " / ".join(f"{x:.2f}" for x in r["p50_ms"]) or "-"
+        lines.append(f"{r['topology']:>9} {r['mean_ms']:>8.2f} {each:>24} {p50:>18} "
+                     f"{1e3 * dt / r['mean_ms']:>11.2f}x")
+    lines.append("   mesh: peers, gossip links every pair; router: every process a client of "
+                 "one router; chain: each robot linked to the world, its leader, its follower")
+    return lines
+
+
+REALTIME100_TIMEOUT_S = 240.0  # start-up of 100 interpreters on 2 cores, 4 s of run, exit
+
+
+def realtime_100(work: Path, log: Any) -> dict[str, Any]:
+    """Issue 14's goal: 100 robots at 20 Hz through the router. A failure to start (the
+    world's start-up timeout, the bound above) is a figure, not a crash of the bench."""
+    log("realtime N=100, dt = 0.05, through the router")
+    try:
+        return realtime_at_scale(100, 4.0, work, dt=0.05, timeout=REALTIME100_TIMEOUT_S,
+                                 topology="router")
+    except (RuntimeError, OSError, ValueError, subprocess.TimeoutExpired) as exc:
+        return {"n": 100, "dt": 0.05, "error": " ".join(str(exc).split())[:300]}

@@ -43,8 +43,21 @@ def goals(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
     rows.append(("realtime, 50 robots at 50 Hz through the router",
                  "-" if r50 is None else f"{r50['late_pct']:.2f} % late", "< 0.1 % late",
                  _verdict(None if r50 is None else r50["late_pct"], 0.1)))
-    rows.append(("realtime, 100 robots at 20 Hz through the router", "-",
-                 "< 1 % late, all alive <= 10 s", "not measured (not run by the bench)"))
+    r100 = results.get("realtime100")
+    if r100 is None:
+        rows.append(("realtime, 100 robots at 20 Hz through the router", "-",
+                     "< 1 % late, all alive <= 10 s", "not measured (not run by --quick)"))
+    elif "error" in r100:
+        rows.append(("realtime, 100 robots at 20 Hz through the router", r100["error"][:34],
+                     "< 1 % late, all alive <= 10 s", "not met (did not run)"))
+    else:
+        alive = r100.get("command_to_all_alive_s")
+        met = (_verdict(r100["late_pct"], 1.0) == "met"
+               and _verdict(alive, 10.0) == "met")
+        rows.append(("realtime, 100 robots at 20 Hz through the router",
+                     f"{r100['late_pct']:.2f} % late, alive "
+                     + ("?" if alive is None else f"{alive:.1f} s"),
+                     "< 1 % late, all alive <= 10 s", "met" if met else "not met"))
     rss = [r["rss_per_robot_mib"] for r in results.get("realtime", [])
            if r.get("rss_per_robot_mib")]
     worst_rss = max(rss) if rss else None

@@ -45,6 +45,7 @@ from fleet.node.session import (
 )
 from fleet.scenario.catalog import CatalogError
 from fleet.scenario.config import ConfigError
+from fleet.scenario.network import TOPOLOGIES
 
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:
@@ -139,7 +140,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print the summary as JSON on stdout (no table, no progress bar)")
     p.add_argument("--no-figures", action="store_true", help="skip drawing the figures")
     p.add_argument("--router", action="store_true",
-                   help="run a Zenoh router and every process as its client (no peer mesh)")
+                   help="run a Zenoh router and every process as its client (no peer mesh); "
+                        "short for --topology router")
+    p.add_argument("--topology", choices=TOPOLOGIES,
+                   help="how the processes are linked (default: the scenario's zenoh.topology):"
+                        " mesh of peers, clients of a router, or a chain of peers, each robot "
+                        "linked to the world, its leader and its follower")
     p.add_argument("--animate", action="store_true", help="also write figures/column.gif")
     p.add_argument("--force-resources", action="store_true",
                    help="start a fleet the resource pre-flight says is too big for this "

@@ -61,7 +61,7 @@ def _session_options(args: argparse.Namespace, config: ScenarioConfig,
     z = config.zenoh
     return options_from_args(args, SessionOptions(
         mode="peer" if z.mode == "auto" else z.mode, connect=z.connect, listen=z.listen,
-        config_file=own_config or z.config_file))
+        config_file=own_config or z.config_file, gossip=z.topology != "chain"))
 
 
 def _die_with_parent() -> None:
@@ -91,7 +91,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                        allow_infeasible=args.allow_infeasible,
                        show_progress=not args.quiet and sys.stderr.isatty() and not args.json,
                        router=args.router, record=args.record, force=args.force,
-                       live_port=args.live)
+                       live_port=args.live, topology=args.topology)
     # The run and its summary are done: its exit code stands, whatever signal comes now
     # (the launcher's handlers only record it).
     if args.json:  # the summary alone on stdout, for scripts

@@ -29,7 +29,9 @@ from fleet.run_processes import (
     start_and_wait_ready,
 )
 from fleet.runfolder.outdir import claim, close_summary, describe_exit, read_summary
-from fleet.scenario.config import AUTO_ROUTER_ABOVE, ScenarioConfig
+from fleet.scenario.config import ConfigError, ScenarioConfig
+from fleet.scenario.network import resolve_topology, topology_problem
+from fleet.topology import plan_network
 
 ROBOT_EXIT_GRACE_S = 5.0  # after the world ends, robots leave on their own within this
 
@@ -66,33 +68,43 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
               overrides: Mapping[str, Any], allow_infeasible: bool, show_progress: bool = True,
               extra_world_args: Sequence[str] = (), extra_robot_args: Sequence[str] = (),
               router: bool = False, record: bool = False, force: bool = False,
-              live_port: int | None = None) -> RunResult:
+              live_port: int | None = None, topology: str | None = None) -> RunResult:
     """Run one scenario as a fleet of processes; returns when every process is gone.
-    Raises ConfigError (before any process starts) if `out_dir` cannot be this run's."""
+    `topology` (mesh, router, chain; `router` is short for "router") replaces the
+    scenario's `zenoh.topology`. Raises ConfigError (before any process starts) if
+    `out_dir` cannot be this run's, or the topology does not go with the scenario."""
     # First of all: from here on a Ctrl+C ends in a summary. The flag's handlers stay after
     # the run too: once the summary and its exit code are written, a late signal (while the
     # figures are drawn, or the interpreter exits) must not turn them into a -SIGINT death.
     stop = StopFlag()
+    topology = "router" if router else topology
+    if topology in ("mesh", "chain"):  # (a router suits any scenario: its processes are clients)
+        problem = topology_problem(topology, config.zenoh.mode, config.zenoh.connect)
+        if problem:
+            raise ConfigError(config_path, "--topology", f"{problem}, got {topology}")
     out_dir = Path(out_dir) if out_dir else default_out_dir(config.name)
     claim(out_dir, force)
     return _run(config, config_path, out_dir, stop, overrides=overrides,
                 allow_infeasible=allow_infeasible, show_progress=show_progress,
                 extra_world_args=extra_world_args, extra_robot_args=extra_robot_args,
-                router=router, record=record, live_port=live_port)
+                topology=topology, record=record, live_port=live_port)
 
 
 def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag, *,
          overrides: Mapping[str, Any], allow_infeasible: bool, show_progress: bool,
-         extra_world_args: Sequence[str], extra_robot_args: Sequence[str], router: bool,
-         record: bool, live_port: int | None = None) -> RunResult:
+         extra_world_args: Sequence[str], extra_robot_args: Sequence[str],
+         topology: str | None, record: bool, live_port: int | None = None) -> RunResult:
     from tqdm import tqdm
 
     run_id = new_run_id(config.name)
     endpoint = config.zenoh.world_endpoint or f"tcp/127.0.0.1:{free_loopback_port()}"
     common = _common_args(config_path, overrides, allow_infeasible, run_id)
     fleet = Fleet(out_dir)
-    through_router = router or config.zenoh.mode == "client" or (
-        config.zenoh.mode == "auto" and len(config.robots) > AUTO_ROUTER_ABOVE)
+    net = plan_network(config, resolve_topology(config.zenoh, len(config.robots), topology),
+                       endpoint, free_loopback_port)
+    if net.topology == "chain" and config.zenoh.topology != "chain":
+        # The processes load the scenario themselves: tell them it is a chain (gossip off).
+        common += ["--set", 'zenoh.topology="chain"']
     schedule = ProcessSchedule(config.faults.processes, config.dt)
     scheduled = schedule.process_names(config.faults.processes)
     world_restarts = schedule.world_restarts()
@@ -114,7 +126,7 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
 
     def start_robot(robot_id: int) -> None:
         fleet.start(f"robot-{robot_id}", ["robot", *common, "--id", str(robot_id),
-                                          *robot_net,
+                                          *net.robot(robot_id),
                                           *_zenoh_config_arg(config.robot(robot_id).zenoh_config),
                                           *extra_robot_args])
 
@@ -129,16 +141,10 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
     recorder: Child | None = None
     try:
         stop.check()
-        if through_router and not config.zenoh.connect:
+        if net.start_router:
             # Our own router on the run's endpoint; the world and the robots are its clients.
             _start_router(fleet, endpoint, config.zenoh.router_config, watch)
-            world_net = ["--mode", "client", "--connect", endpoint]
-            robot_net = world_net
-        elif through_router:
-            world_net, robot_net = ["--mode", "client"], ["--mode", "client"]
-        else:
-            world_net, robot_net = ["--listen", endpoint], ["--connect", endpoint]
-        world_args = ["world", *common, "--out", str(out_dir), *world_net, "--progress",
+        world_args = ["world", *common, "--out", str(out_dir), *net.world, "--progress",
                       *_zenoh_config_arg(config.zenoh.world_config), *extra_world_args]
         def on_listening() -> None:
             # How to reach this run while it lives (`fleet status RUN_DIR` reads it), written
@@ -146,21 +152,20 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
             path = out_dir / "run.json"
             if not path.exists():  # a resumed world listens again: the first one stands
                 path.write_text(json.dumps(
-                    {"run_id": run_id, "endpoint": endpoint, "through_router": through_router,
+                    {"run_id": run_id, "endpoint": endpoint,
+                     "through_router": net.topology == "router", "topology": net.topology,
                      "config": config_path, "started": time.time()}, indent=2))
 
         world = fleet.start("world", world_args, stdout=subprocess.PIPE)
         if record:
             # Before any robot: the recorder must see tick 0.
-            recorder = _start_recorder(fleet, run_id, out_dir / "run.mcap",
-                                       world_net if through_router else ["--connect", endpoint],
+            recorder = _start_recorder(fleet, run_id, out_dir / "run.mcap", [*net.observer],
                                        watch)
         if live_port is not None:  # `--live`: a Foxglove server, started like the recorder
             from fleet.mcap.live import viewer_args
 
-            start_and_wait_ready(fleet, "viewer", viewer_args(
-                run_id, live_port, world_net if through_router else ["--connect", endpoint]),
-                watch)
+            start_and_wait_ready(fleet, "viewer", viewer_args(run_id, live_port,
+                                                               [*net.observer]), watch)
             print(f"live: ws://127.0.0.1:{live_port} (Foxglove: Open connection)"
                   if live_port else "live: see logs/viewer.log for the port", file=sys.stderr)
         for robot in config.robots:

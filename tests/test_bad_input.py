@@ -154,6 +154,10 @@ CASES = [
          _set("zenoh", {"connect": ["tcp/127.0.0.1"]})),
     Case("endpoint-shape", "zenoh.world_endpoint", "must look like tcp/127.0.0.1:7447",
          _set("zenoh", {"world_endpoint": "127.0.0.1:7447"})),
+    Case("topology-name", "zenoh.topology", "must be one of auto, mesh, router, chain",
+         _set("zenoh", {"topology": "ring"})),
+    Case("topology-chain-client", "zenoh.topology", "chain links peers, but zenoh.mode is client",
+         _set("zenoh", {"topology": "chain", "mode": "client"})),
     # the file itself
     Case("binary", "<file>", "not a text file", text=bytes(range(256)) * 4),
     Case("latin-1", "<file>", "not UTF-8", text="name: caf\u00e9\n".encode("latin-1")),

@@ -27,11 +27,13 @@ from foxglove.websocket import ChannelView, Client, ServerListener, WebSocketSer
 
 from fleet.mcap import foxglove_view as view
 from fleet.node.session import (
+    OBSERVER_CONNECT_S,
     SessionOptions,
     add_run_id_argument,
     add_zenoh_arguments,
     make_config,
     options_from_args,
+    wait_for_endpoints,
 )
 from fleet.node.stop import install_stop_handlers
 from fleet.wire.contract import ControlMsg, Keys, MessageError, decode_can, decode_control
@@ -150,7 +152,8 @@ def main(run_id: str, options: SessionOptions, *, port: int = DEFAULT_PORT,
     server: WebSocketServer | None = None
     dropped = 0
     try:
-        with zenoh.open(make_config(options)) as session, contextlib.ExitStack() as stack:
+        with zenoh.open(wait_for_endpoints(make_config(options), OBSERVER_CONNECT_S)
+                       ) as session, contextlib.ExitStack() as stack:
             for expr in (keys.truth(), keys.all_can_tx(), f"{keys.prefix}/robot/*/can/rx",
                          keys.control()):
                 stack.enter_context(session.declare_subscriber(expr, on_sample))

@@ -40,11 +40,13 @@ from fleet.mcap.format import (
     sim_time_ns,
 )
 from fleet.node.session import (
+    OBSERVER_CONNECT_S,
     SessionOptions,
     add_run_id_argument,
     add_zenoh_arguments,
     make_config,
     options_from_args,
+    wait_for_endpoints,
 )
 from fleet.node.stop import install_stop_handlers
 from fleet.node.wait import get_until
@@ -87,7 +89,7 @@ def recorder_key(run_id: str) -> str:
 def recorder_config(options: SessionOptions) -> zenoh.Config:
     """The session config, retrying a connect endpoint every 0.1-0.5 s instead of Zenoh's
     1-4 s: a recorder started before the world must be linked before the world's first tick."""
-    conf = make_config(options)
+    conf = wait_for_endpoints(make_config(options), OBSERVER_CONNECT_S)
     conf.insert_json5("connect/retry", json.dumps(
         {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}))
     return conf

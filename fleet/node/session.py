@@ -27,6 +27,9 @@ class SessionOptions:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     config_file: str | None = None
+    # False in a chain (`zenoh.topology: chain`): a peer then keeps only the links it opens
+    # and accepts, instead of meshing with every peer gossip tells it of.
+    gossip: bool = True
 
 
 ZENOH_MODES = ("peer", "client")
@@ -54,7 +57,8 @@ def options_from_args(args: argparse.Namespace, fallback: SessionOptions = Sessi
     return SessionOptions(mode=args.mode or fallback.mode,
                           connect=tuple(args.connect) or fallback.connect,
                           listen=tuple(args.listen) or fallback.listen,
-                          config_file=args.zenoh_config or fallback.config_file)
+                          config_file=args.zenoh_config or fallback.config_file,
+                          gossip=fallback.gossip)
 
 
 def add_run_id_argument(parser: argparse.ArgumentParser, *, default: str | None = "default",
@@ -95,8 +99,10 @@ def make_config(options: SessionOptions) -> zenoh.Config:
                 conf.insert_json5(key, json.dumps(str(folder / value)))
     conf.insert_json5("mode", json.dumps(options.mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
-    if options.mode == "router":
-        # A router must not mesh with the peers of another run that it might hear of.
+    if options.mode == "router" or not options.gossip:
+        # A router must not mesh with the peers of another run that it might hear of; a
+        # peer of a chain links to its neighbours only. (Zenoh 1.x: gossip is both the
+        # hearing of other peers and the autoconnect to them.)
         conf.insert_json5("scouting/gossip/enabled", "false")
     if options.connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
@@ -111,18 +117,30 @@ def make_config(options: SessionOptions) -> zenoh.Config:
     return conf
 
 
+OBSERVER_CONNECT_S = 20.0  # how long a recorder or viewer waits for the world to listen
+
+
+def wait_for_endpoints(conf: zenoh.Config, timeout_s: float) -> zenoh.Config:
+    """`conf`, retrying its connect endpoints for up to `timeout_s` before zenoh.open fails.
+    A client tries once by default: an observer (recorder, viewer) that a launcher starts
+    beside a world that does not listen yet must wait for it instead."""
+    conf.insert_json5("connect/timeout_ms", json.dumps(int(timeout_s * 1000)))
+    return conf
+
+
 def world_options(world_endpoint: str | None, base: SessionOptions) -> SessionOptions:
     """A peer world listens on the run's endpoint (plus anything the user asked for); a
     client world connects to its router."""
     endpoint = world_endpoint or DEFAULT_WORLD_ENDPOINT
     if base.mode == "client":
-        return SessionOptions("client", base.connect or (endpoint,), (), base.config_file)
+        return SessionOptions("client", base.connect or (endpoint,), (), base.config_file,
+                              base.gossip)
     listen = base.listen or (endpoint,)
-    return SessionOptions(base.mode, base.connect, listen, base.config_file)
+    return SessionOptions(base.mode, base.connect, listen, base.config_file, base.gossip)
 
 
 def robot_options(world_endpoint: str | None, base: SessionOptions) -> SessionOptions:
     """A robot connects to the world's endpoint (peer) or the router (client) unless told
     where to connect."""
     connect = base.connect or (world_endpoint or DEFAULT_WORLD_ENDPOINT,)
-    return SessionOptions(base.mode, connect, base.listen, base.config_file)
+    return SessionOptions(base.mode, connect, base.listen, base.config_file, base.gossip)

@@ -128,7 +128,13 @@ class Robot(_Strict):
 
 
 class Zenoh(_Strict):
+    """How the processes are linked. `topology` (for `fleet run`): `mesh`, the world
+    listening and gossip linking every pair of peers; `router`, every process a client of
+    one router; `chain`, each robot linked to the world, its leader and its follower only;
+    `auto` picks by the number of robots (fleet.scenario.network.resolve_topology)."""
+
     mode: Literal["auto", "peer", "client"] = "auto"
+    topology: Literal["auto", "mesh", "router", "chain"] = "auto"
     world_endpoint: Annotated[str, Meta(min_length=1)] | None = None
     connect: Endpoints | None = None
     listen: Endpoints | None = None

@@ -8,7 +8,9 @@ from pathlib import Path
 
 from fleet.scenario import model
 from fleet.scenario.errors import ConfigError, got, join_key
-from fleet.scenario.runtime import ZenohSpec
+from fleet.scenario.runtime import AUTO_ROUTER_ABOVE, ZenohSpec
+
+TOPOLOGIES = ("mesh", "router", "chain")  # what `auto` resolves to (`resolve_topology`)
 
 
 def path_in_scenario(value: str | None, key: str, source: str) -> str | None:
@@ -55,15 +57,43 @@ def _endpoints(value: str | list[str] | None, key: str, source: str, *, listen: 
     return tuple(items)
 
 
+def topology_problem(topology: str, mode: str, connect: tuple[str, ...]) -> str | None:
+    """Why `topology` does not go with the scenario's `zenoh.mode` and `zenoh.connect`."""
+    if topology in ("mesh", "chain") and mode == "client":
+        return f"{topology} links peers, but zenoh.mode is client"
+    if topology == "router" and mode == "peer":
+        return "router makes every process a client, but zenoh.mode is peer"
+    if topology == "chain" and connect:
+        return "chain links the fleet's own processes only, but zenoh.connect names endpoints"
+    return None
+
+
+def resolve_topology(zenoh: ZenohSpec, n_robots: int, chosen: str | None = None) -> str:
+    """The topology `fleet run` builds: `chosen` (its --topology, --router), else the
+    scenario's; `auto` is a router for a client fleet or more than AUTO_ROUTER_ABOVE
+    robots, else a mesh."""
+    topology = chosen or zenoh.topology
+    if topology != "auto":
+        return topology
+    if zenoh.mode == "client":
+        return "router"
+    if zenoh.mode == "peer":
+        return "mesh"
+    return "router" if n_robots > AUTO_ROUTER_ABOVE else "mesh"
+
+
 def zenoh_spec(z: model.Zenoh, source: str) -> ZenohSpec:
     if z.world_endpoint is not None:
         problem = endpoint_problem(z.world_endpoint, ip=True)
         if problem:
             raise ConfigError(source, "zenoh.world_endpoint", f"{problem}, "
                                                               f"{got(z.world_endpoint)}")
+    connect = _endpoints(z.connect, "zenoh.connect", source, listen=False)
+    problem = topology_problem(z.topology, z.mode, connect)
+    if problem:
+        raise ConfigError(source, "zenoh.topology", f"{problem}, {got(z.topology)}")
     return ZenohSpec(
-        mode=z.mode, world_endpoint=z.world_endpoint,
-        connect=_endpoints(z.connect, "zenoh.connect", source, listen=False),
+        mode=z.mode, topology=z.topology, world_endpoint=z.world_endpoint, connect=connect,
         listen=_endpoints(z.listen, "zenoh.listen", source, listen=True),
         config_file=path_in_scenario(z.config_file, "zenoh.config_file", source),
         router_config=path_in_scenario(z.router_config, "zenoh.router_config", source),

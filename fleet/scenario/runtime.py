@@ -112,6 +112,7 @@ class SafetySpec:
 @dataclass(frozen=True)
 class ZenohSpec:
     mode: str = "auto"  # auto: peer up to AUTO_ROUTER_ABOVE robots, a router above
+    topology: str = "auto"  # TOPOLOGIES; `fleet run` resolves auto (`resolve_topology`)
     world_endpoint: str | None = None  # where the world listens; peers connect there
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
@@ -161,7 +162,8 @@ class ScenarioConfig:
             "tick_timeout": self.tick_timeout,
             "allow_infeasible": self.allow_infeasible,
             "zenoh": {
-                "mode": self.zenoh.mode, "world_endpoint": self.zenoh.world_endpoint,
+                "mode": self.zenoh.mode, "topology": self.zenoh.topology,
+                "world_endpoint": self.zenoh.world_endpoint,
                 "connect": list(self.zenoh.connect), "listen": list(self.zenoh.listen),
                 "config_file": self.zenoh.config_file,
                 "router_config": self.zenoh.router_config,

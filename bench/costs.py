@@ -68,7 +68,7 @@ def world_record_us(n: int, number: int = 1000) -> dict[str, Any]:
     """Per-tick ground-truth errors + `RunRecorder.record_tick` at N robots, microseconds."""
     try:
         from bench.fleet_runs import column_config
-        from fleet.runfolder.writer import RunRecorder
+        from fleet.runfolder.writer import RunRecorder, TickRows
         from fleet.scenario.config import parse_config
         from sim_world.kinematics import formation_errors_truth
 
@@ -87,7 +87,8 @@ def world_record_us(n: int, number: int = 1000) -> dict[str, Any]:
                 def one() -> None:
                     tick[0] += 1
                     errors = formation_errors_truth(poses, leaders, followers, d)
-                    recorder.record_tick(tick[0] * 0.01, poses, applied, errors, ellipses)
+                    recorder.record_tick(tick[0] * 0.01, TickRows.of(poses, applied, errors),
+                                         ellipses)
 
                 us = _per_call_us(one, number)
             finally:

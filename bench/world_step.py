@@ -153,11 +153,13 @@ def bench_backend_tick(m: int, batches: int = 5, min_batch_s: float = 0.02) -> d
     message from, `SimWorld.actuate_arrays` with the ellipse saturation, from the held
     command arrays), against both numpy floors, in one run. Beside it, for scale: the dict
     path (`sense` + `actuate`, one Python object per robot, what the shell used before), and
-    the array path plus the rows the shell writes each tick (`truth`, `formation_errors`
-    and their `tolist()` for the CSV rows and the truth message; the CSV writing itself is
-    `bench.costs.world_record_us`). Best effort: a failure is reported, not raised."""
+    the array path plus the rows the shell makes each tick (`truth`, `formation_errors` and
+    `TickRows.of`, their one conversion for the CSV rows and the truth message; the CSV
+    writing itself is `bench.costs.world_record_us`). Best effort: a failure is reported,
+    not raised."""
     try:
         from bench.fleet_runs import column_config
+        from fleet.runfolder.writer import TickRows
         from fleet.scenario.config import parse_config
         from sim_world.backend import SimWorld
 
@@ -184,9 +186,8 @@ def bench_backend_tick(m: int, batches: int = 5, min_batch_s: float = 0.02) -> d
             world, k = worlds["rows"], state["rows"]
             sensed = world.sense_arrays(k, k * 0.01)
             sensed.l.tolist(), sensed.psi.tolist(), sensed.beta.tolist()
-            poses, (x_err, y_err) = world.truth(), world.formation_errors()
-            v, w = world.actuate_arrays(held_v, held_w, 0.01)
-            poses.tolist(), v.tolist(), w.tolist(), x_err.tolist(), y_err.tolist()
+            poses, errors = world.truth(), world.formation_errors()
+            TickRows.of(poses, world.actuate_arrays(held_v, held_w, 0.01), errors)
             state["rows"] = k + 1
 
         # The two paths are one world: the same readings and poses, number for number.
@@ -238,8 +239,8 @@ def main() -> None:
               f"{1e6 * b['with_rows_s']:>10.1f} {b['with_rows_ratio']:>6.2f}")
     print("arrays = sense_arrays + the rows' tolist() + actuate_arrays (saturation): what the "
           "shell calls per tick;\ndicts = sense + actuate (one object per robot, the path "
-          "before); +rows = arrays plus truth, formation_errors and their tolist() for the "
-          "CSV and truth rows")
+          "before); +rows = arrays plus truth, formation_errors and TickRows.of (their "
+          "rows for the CSVs and the truth message)")
 
 
 if __name__ == "__main__":

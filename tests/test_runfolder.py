@@ -26,7 +26,7 @@ from fleet.runfolder.reader import (
     read_table,
     typed_fields,
 )
-from fleet.runfolder.writer import RunRecorder
+from fleet.runfolder.writer import RunRecorder, TickRows
 from fleet.scenario.config import load_config
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -49,7 +49,7 @@ def _record(out: Path, ticks: int = TICKS, append: bool = False) -> RunRecorder:
             applied = (np.array([1.0, 1.1, 1.2]), np.array([0.1, 0.2, 0.3]))
             e = 0.5 ** k
             errors = (np.array([0.6 * e, 0.6 * e]), np.array([0.8 * e, 0.8 * e]))
-            recorder.record_tick(t, poses, applied, errors, {2: 0.5, 3: 0.25},
+            recorder.record_tick(t, TickRows.of(poses, applied, errors), {2: 0.5, 3: 0.25},
                                  sent={2: (1.1, 0.2), 3: (1.2, 0.3)})
         recorder.write_summary({layout.OUTCOME: layout.OUTCOME_COMPLETED})
     return recorder

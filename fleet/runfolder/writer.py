@@ -16,7 +16,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, NamedTuple
 
 import numpy as np
 import yaml
@@ -31,7 +31,25 @@ COMMANDS_HEADER = list(layout.COMMANDS_COLUMNS)
 ERRORS_HEADER = list(layout.ERRORS_COLUMNS)
 FLUSH_PERIOD_S = 0.05  # wall time between flushes of the CSVs
 
-__all__ = ["RunRecorder", "last_recorded_tick"]
+__all__ = ["RunRecorder", "TickRows", "last_recorded_tick"]
+
+
+class TickRows(NamedTuple):
+    """One tick's ground truth as rows of Python floats, in column order: converted from the
+    arrays once (`of`), for the run folder's rows and the truth message alike."""
+
+    poses: list[list[float]]  # (x, y, theta) per robot
+    v: list[float]  # the applied commands
+    w: list[float]
+    x_err: list[float]  # the pairs' ground-truth errors, per follower
+    y_err: list[float]
+
+    @classmethod
+    def of(cls, poses: np.ndarray, applied: tuple[np.ndarray, np.ndarray],
+           errors: tuple[np.ndarray, np.ndarray]) -> TickRows:
+        """Poses (N, 3), the applied (v, w) arrays and the (x_ij, y_ij) arrays."""
+        return cls(poses.tolist(), applied[0].tolist(), applied[1].tolist(),
+                   errors[0].tolist(), errors[1].tolist())
 
 
 def _csv_writer(f: IO[str]) -> Any:
@@ -95,28 +113,23 @@ class RunRecorder:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def record_tick(self, t: float, poses: np.ndarray,
-                    applied: tuple[np.ndarray, np.ndarray],
-                    errors: tuple[np.ndarray, np.ndarray], ellipses: Mapping[int, float],
+    def record_tick(self, t: float, rows: TickRows, ellipses: Mapping[int, float],
                     sent: Mapping[int, tuple[float, float]] | None = None) -> None:
-        """One tick: poses (N, 3) at t, the applied (v, w) as arrays, the pairs' errors (all
-        in column order), the ellipse value of each follower's command as sent (NaN for a
-        follower that sent none), and the commands as sent. The rows are made from the
-        arrays' `tolist()`: no numpy scalar per robot."""
+        """One tick: the poses at t, the applied commands and the pairs' errors (`TickRows`),
+        the ellipse value of each follower's command as sent (NaN for a follower that sent
+        none), and the commands as sent."""
         t = round(t, 9)
         self.record_commands(t, sent or {}, flush=False)
-        v, w = applied
         self._states.writerows(
             [t, robot.id, *pose, v_n, w_n] for robot, pose, v_n, w_n in zip(
-                self.config.robots, poses.tolist(), v.tolist(), w.tolist()))
-        x_err, y_err = errors[0].tolist(), errors[1].tolist()
-        rows = []
-        for pair, x_n, y_n in zip(self.pairs, x_err, y_err):
+                self.config.robots, rows.poses, rows.v, rows.w))
+        errors = []
+        for pair, x_n, y_n in zip(self.pairs, rows.x_err, rows.y_err):
             e = math.hypot(x_n, y_n)
             ellipse = ellipses.get(pair.follower, math.nan)
             pair.update(t, e, ellipse)
-            rows.append([t, pair.leader, pair.follower, x_n, y_n, e, ellipse])
-        self._errors.writerows(rows)
+            errors.append([t, pair.leader, pair.follower, x_n, y_n, e, ellipse])
+        self._errors.writerows(errors)
         self._maybe_flush()
 
     def _maybe_flush(self) -> None:

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from fleet.runfolder.writer import RunRecorder
+from fleet.runfolder.writer import RunRecorder, TickRows
 from fleet.scenario.config import ScenarioConfig
 from fleet.scenario.constraints import ellipse_value
 from fleet.wire.contract import CanMsg, Command, CommandMsg, newest
@@ -100,10 +100,11 @@ class TickStep:
             if applied is None:
                 raise ValueError(f"{type(backend).__name__} knows the poses but did not say "
                                  f"every robot's applied (v, w)")
-            self.recorder.record_tick(t, poses, applied, errors, ellipses, sent)
+            rows = TickRows.of(poses, applied, errors)  # once, for the CSVs and the truth
+            self.recorder.record_tick(t, rows, ellipses, sent)
             # One message per tick for observers (recorder, viewer): poses live only here.
-            self.truth.put(encode_truth(truth_message(
-                config, tick, t, poses, applied, sent, errors, self.events.take())))
+            self.truth.put(encode_truth(truth_message(config, tick, t, rows, sent,
+                                                      self.events.take())))
         else:
             self.recorder.record_commands(t, sent)  # a world without ground truth
         if tick % PROGRESS_EVERY == 0 or tick == config.n_ticks - 1:

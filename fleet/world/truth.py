@@ -9,25 +9,20 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-import numpy as np
-
+from fleet.runfolder.writer import TickRows
 from fleet.scenario.config import ScenarioConfig
 from fleet.wire.truth_msg import TruthError, TruthMsg, TruthRobot
 
 
-def truth_message(config: ScenarioConfig, tick: int, t: float, poses: np.ndarray,
-                  applied: tuple[np.ndarray, np.ndarray],
-                  sent: Mapping[int, tuple[float, float]],
-                  errors: tuple[np.ndarray, np.ndarray], events: Sequence[str] = ()
+def truth_message(config: ScenarioConfig, tick: int, t: float, rows: TickRows,
+                  sent: Mapping[int, tuple[float, float]], events: Sequence[str] = ()
                   ) -> TruthMsg:
-    """Poses (N, 3) at t, the applied (v, w) arrays, the pairs' ground-truth (x_ij, y_ij)
-    (as `WorldBackend.formation_errors`), all in column order; the sent commands by robot."""
-    v, w = applied
+    """The poses at t, the applied commands, the pairs' ground-truth (x_ij, y_ij) (the rows
+    the run folder is written from), and the sent commands by robot."""
     robots = tuple(
         TruthRobot(spec.id, x, y, theta, v_n, w_n, sent.get(spec.id), float(spec.a),
                    float(spec.b), float(spec.d or 0.0))
-        for spec, (x, y, theta), v_n, w_n in zip(config.robots, poses.tolist(), v.tolist(),
-                                                 w.tolist()))
+        for spec, (x, y, theta), v_n, w_n in zip(config.robots, rows.poses, rows.v, rows.w))
     pairs = tuple(TruthError(spec.id - 1, spec.id, x_n, y_n) for spec, x_n, y_n in zip(
-        config.robots[1:], errors[0].tolist(), errors[1].tolist()))
+        config.robots[1:], rows.x_err, rows.y_err))
     return TruthMsg(tick, round(t, 9), robots, pairs, tuple(events))

@@ -301,8 +301,13 @@ def table(results: dict[str, Any]) -> str:
                      f"{1e6 * w['relative_measurements_s']:>10.1f} "
                      f"{1e6 * w['relative_floor_s']:>10.1f} {w['relative_ratio']:>7.2f} "
                      f"{bt:>14} {br:>7}")
-    lines.append("   SimWorld tick = backend.sense + backend.actuate (with saturation and the "
-                 "per-robot dicts), vs both numpy floors")
+    lines.append("   SimWorld tick = what the shell calls each tick: sense_arrays + the readings' "
+                 "tolist() + actuate_arrays (with saturation), vs both numpy floors")
+    extra = [f"M={b['m']} {b['dict_ratio']:.2f}x / {b['with_rows_ratio']:.2f}x"
+             for b in results["world_backend_tick"] if "dict_ratio" in b and "with_rows_ratio" in b]
+    if extra:
+        lines.append("   same run, over the floors: the per-robot dict path / the array path + the "
+                     "tick's ground-truth rows: " + ", ".join(extra))
     c = results["costs"]
     hop = c["robot_hop"]
     rec = ", ".join(f"N={r['n']} {r['record_us']:.0f}" for r in c["world_record"]

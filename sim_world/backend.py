@@ -14,6 +14,7 @@ from fleet.wire.contract import Reading
 from fleet.wire.wheels import rad_s_to_rev_s
 from fleet.world.backend import Applied, Sensed, WorldBackend, WorldKind, readings_of
 from sim_world.drive import DifferentialDrive, DrivenWorld
+from sim_world.driver_config import DriverConfig
 from sim_world.kinematics import (
     errors_from_measurements,
     formation_errors_truth,
@@ -22,7 +23,7 @@ from sim_world.kinematics import (
     saturate_to_ellipse,
     unicycle_step,
 )
-from sim_world.motor_driver import DriverConfig, MotorDriver
+from sim_world.motor_driver import MotorDriver
 
 
 class SimWorld(DrivenWorld, WorldBackend):

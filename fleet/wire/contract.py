@@ -28,12 +28,7 @@ from fleet.wire.fields import (
     unpack,
 )
 from fleet.wire.keys import (
-    Keys,
-    can_rx_link,
-    can_tx_link,
-    command_link,
     robot_links,
-    sensor_link,
 )
 from fleet.wire.messages import (
     MAX_ITEMS,
@@ -50,10 +45,8 @@ from fleet.wire.messages import (
 
 # The message API in one place: the Structs (`fleet.wire.messages`) and the error a decoder
 # raises (`fleet.wire.fields`) are imported from here. The keys and link names are
-# `fleet.wire.keys`'s; they are named here too only because `fleet/world/` imports them
-# from here (a change of that package's imports, owned elsewhere, can drop them).
-__all__ = ["CanMsg", "Command", "CommandMsg", "MessageError", "Reading", "SensorMsg",
-           "Keys", "can_rx_link", "can_tx_link", "command_link", "sensor_link"]
+# `fleet.wire.keys`'s.
+__all__ = ["CanMsg", "Command", "CommandMsg", "MessageError", "Reading", "SensorMsg"]
 
 
 # --- message schemas --------------------------------------------------------------------

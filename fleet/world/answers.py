@@ -16,16 +16,8 @@ import zenoh
 from fleet.faults import FaultyLink
 from fleet.node.inbox import Inbox
 from fleet.node.links import InLink, LinkCounters
-from fleet.wire.contract import (
-    CanMsg,
-    CommandMsg,
-    Keys,
-    MessageError,
-    can_tx_link,
-    command_link,
-    decode_can,
-    decode_command,
-)
+from fleet.wire.contract import CanMsg, CommandMsg, MessageError, decode_can, decode_command
+from fleet.wire.keys import Keys, can_tx_link, command_link
 from fleet.world.summary import WorldStats
 
 if TYPE_CHECKING:

@@ -16,15 +16,8 @@ from fleet.node.links import LinkCounters, OutLink
 from fleet.node.session import MSGPACK
 from fleet.scenario.config import ScenarioConfig
 from fleet.wire.can_codec import FrameError, pack_frame, unpack_frame
-from fleet.wire.contract import (
-    CanMsg,
-    Keys,
-    MessageError,
-    can_rx_link,
-    can_tx_link,
-    decode_can,
-    encode_can,
-)
+from fleet.wire.contract import CanMsg, MessageError, decode_can, encode_can
+from fleet.wire.keys import Keys, can_rx_link, can_tx_link
 from fleet.world.backend import WorldBackend
 from fleet.world.can_log import open_can_log
 from fleet.world.guard import WorldGuard

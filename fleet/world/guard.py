@@ -19,14 +19,8 @@ import zenoh
 
 from fleet.node.freshness import Freshness
 from fleet.node.ratelog import RateLimitedLog
-from fleet.wire.contract import (
-    CanMsg,
-    CommandMsg,
-    Keys,
-    MessageError,
-    decode_control,
-    decode_stats,
-)
+from fleet.wire.contract import CanMsg, CommandMsg, MessageError, decode_control, decode_stats
+from fleet.wire.keys import Keys
 
 if TYPE_CHECKING:  # for the annotations only
     from fleet.scenario.config import ScenarioConfig

@@ -14,7 +14,8 @@ from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters, OutLink
 from fleet.node.session import MSGPACK
 from fleet.scenario.config import ScenarioConfig
-from fleet.wire.contract import Keys, Reading, SensorMsg, encode_sensor, sensor_link
+from fleet.wire.contract import Reading, SensorMsg, encode_sensor
+from fleet.wire.keys import Keys, sensor_link
 from fleet.world.backend import Sensed
 
 

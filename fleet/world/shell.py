@@ -36,7 +36,8 @@ from fleet.node.links import LinkCounters
 from fleet.node.session import SessionOptions, make_config
 from fleet.runfolder.writer import RunRecorder, last_recorded_tick
 from fleet.scenario.config import ScenarioConfig
-from fleet.wire.contract import ControlMsg, Keys, MessageError, encode_control
+from fleet.wire.contract import ControlMsg, MessageError, encode_control
+from fleet.wire.keys import Keys
 from fleet.world.answers import Answer, Answers
 from fleet.world.backend import WorldBackend
 from fleet.world.can_side import CanSide

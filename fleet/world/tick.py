@@ -103,8 +103,12 @@ class TickStep:
             rows = TickRows.of(poses, applied, errors)  # once, for the CSVs and the truth
             self.recorder.record_tick(t, rows, ellipses, sent)
             # One message per tick for observers (recorder, viewer): poses live only here.
-            self.truth.put(encode_truth(truth_message(config, tick, t, rows, sent,
-                                                      self.events.take())))
+            # Built only while one listens (a put nobody hears is lost anyway): the tick's
+            # end is on the column's critical path. The events are taken either way.
+            events = self.events.take()
+            if self.truth.matching_status.matching:
+                self.truth.put(encode_truth(truth_message(config, tick, t, rows, sent,
+                                                          events)))
         else:
             self.recorder.record_commands(t, sent)  # a world without ground truth
         if tick % PROGRESS_EVERY == 0 or tick == config.n_ticks - 1:

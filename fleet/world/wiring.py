@@ -18,7 +18,7 @@ from fleet.node.inbox import Inbox
 from fleet.node.links import LinkCounters
 from fleet.node.session import JSON, MSGPACK
 from fleet.scenario.config import ScenarioConfig
-from fleet.wire.contract import Keys
+from fleet.wire.keys import Keys
 from fleet.world.answers import Answers
 from fleet.world.backend import WorldBackend
 from fleet.world.can_side import CanSide

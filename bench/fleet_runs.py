@@ -99,8 +99,14 @@ def run_fleet_cli(config: Path, out_dir: Path, extra: list[str], timeout: float,
         if proc is not None:
             stop([proc])
     if proc.returncode != 0:
+        # The run folder goes with the bench's work folder: keep the failed process's last
+        # log lines in the figure, where they can still be read.
+        tails = [f"{log.name}: {' | '.join(log.read_text(errors='replace').splitlines()[-3:])}"
+                 for log in sorted((out_dir / "logs").glob("*.log"))
+                 if log.stem in (out + err).decode(errors="replace")]
         raise RuntimeError(f"fleet run {config} exited with {proc.returncode}: "
-                           f"{(out + err).decode(errors='replace')[-2000:]}")
+                           f"{(out + err).decode(errors='replace')[-2000:]}"
+                           + "".join(f"\n{t}" for t in tails))
     return wall, _read_summary(out_dir)
 
 
@@ -255,17 +261,26 @@ def compare_topologies(n: int, reps: int, duration: float, work: Path, log: Any
     """The lockstep tick of an N-robot column in each topology, alternating (mesh, router,
     chain, mesh, ...) so that the machine's load hits all three alike."""
     runs: dict[str, list[dict[str, Any]]] = {t: [] for t in TOPOLOGIES}
+    failed: dict[str, list[str]] = {t: [] for t in TOPOLOGIES}
     for rep in range(reps):
         for topology in TOPOLOGIES:
             log(f"topology N={n} rep {rep + 1}/{reps}: {topology}")
-            runs[topology].append(fleet_lockstep_tick(n, duration, work, topology=topology))
+            try:
+                runs[topology].append(fleet_lockstep_tick(n, duration, work, topology=topology))
+            except RuntimeError as exc:  # a run that fails is a figure too: say it, go on
+                log(f"topology N={n} {topology}: {exc}")
+                failed[topology].append(str(exc).splitlines()[0])
     out = []
     for topology, rows in runs.items():
+        if not rows:
+            out.append({"topology": topology, "n": n, "runs": 0, "failed": failed[topology]})
+            continue
         mean = sum(r["simulation_s"] for r in rows) / sum(r["ticks"] for r in rows)
         out.append({"topology": topology, "n": n, "runs": len(rows), "mean_ms": 1e3 * mean,
                     "run_means_ms": [1e3 * r["mean_tick_s"] for r in rows],
                     "p50_ms": [1e3 * r["p50_tick_s"] for r in rows if "p50_tick_s" in r],
-                    "tick_timeouts": sum(r["tick_timeouts"] for r in rows)})
+                    "tick_timeouts": sum(r["tick_timeouts"] for r in rows),
+                    "failed": failed[topology]})
     return out
 
 
@@ -277,10 +292,16 @@ def topology_table(rows: list[dict[str, Any]], dt: float) -> list[str]:
              f"{'topology':>9} {'mean':>8} {'runs (mean each)':>24} {'p50 each':>18} "
              f"{'x real time':>12}"]
     for r in rows:
+        if not r["runs"]:
+            lines.append(f"{r['topology']:>9} every run failed: {r['failed'][0]}")
+            continue
         each = " / ".join(f"{x:.2f}" for x in r["run_means_ms"])
         p50 = " / ".join(f"{x:.2f}" for x in r["p50_ms"]) or "-"
         lines.append(f"{r['topology']:>9} {r['mean_ms']:>8.2f} {each:>24} {p50:>18} "
                      f"{1e3 * dt / r['mean_ms']:>11.2f}x")
+    for r in rows:
+        if r["runs"] and r["failed"]:
+            lines.append(f"   {r['topology']}: {len(r['failed'])} run(s) failed: {r['failed'][0]}")
     lines.append("   mesh: peers, gossip links every pair; router: every process a client of "
                  "one router; chain: each robot linked to the world, its leader, its follower")
     return lines

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from fleet.faults import ProcessSchedule
-from fleet.node.session import free_loopback_port
+from fleet.node.session import free_listen_port, free_loopback_port
 from fleet.run_processes import (
     POLL_S,
     STOP_GRACE_S,
@@ -101,7 +101,7 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
     common = _common_args(config_path, overrides, allow_infeasible, run_id)
     fleet = Fleet(out_dir)
     net = plan_network(config, resolve_topology(config.zenoh, len(config.robots), topology),
-                       endpoint, free_loopback_port)
+                       endpoint, free_listen_port)
     if net.topology == "chain" and config.zenoh.topology != "chain":
         # The processes load the scenario themselves: tell them it is a chain (gossip off).
         common += ["--set", 'zenoh.topology="chain"']

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
 import socket
 from dataclasses import dataclass
 from pathlib import Path
@@ -74,6 +75,37 @@ def free_loopback_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
+
+
+LISTEN_PORTS = range(20000, 32768)  # below Linux's default ephemeral range (32768-60999)
+PORT_TRIES = 200
+
+
+def free_listen_port() -> int:
+    """A free TCP port on 127.0.0.1 for a process that will listen on it later (a chain's
+    robots: every port is chosen before any process starts). Taken from below the
+    ephemeral range, because a port that `bind(0)` handed out is also what the kernel hands
+    to the next outgoing connection's source port, and a run of N processes opens many: the
+    listener would find its port taken."""
+    low = _ephemeral_low()
+    ports = range(LISTEN_PORTS.start, min(LISTEN_PORTS.stop, low))
+    draw = random.SystemRandom()  # not a simulation draw: nothing of the run depends on it
+    for _ in range(PORT_TRIES):
+        port = draw.choice(ports)
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+            try:
+                sock.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    return free_loopback_port()
+
+
+def _ephemeral_low() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return LISTEN_PORTS.stop
 
 
 # File paths inside a Zenoh config that Zenoh resolves against the working directory.

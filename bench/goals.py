@@ -6,6 +6,8 @@ from typing import Any
 
 DT_COLUMN16 = 0.01  # s: the simulated time of one tick of `bench.fleet_runs.column_config`
 
+MIB = 1 << 20
+
 
 def _verdict(value: float | None, goal: float, below: bool = True) -> str:
     if value is None:
@@ -61,9 +63,12 @@ def goals(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
     rss = [r["rss_per_robot_mib"] for r in results.get("realtime", [])
            if r.get("rss_per_robot_mib")]
     worst_rss = max(rss) if rss else None
+    # The goal is in MB (10^6 bytes), /proc says kB = KiB: compare like with like.
+    worst_mb = None if worst_rss is None else worst_rss * MIB / 1e6
     rows.append(("memory per robot process (largest VmRSS, mean over robots)",
-                 "-" if worst_rss is None else f"{worst_rss:.1f} MiB (worst N)", "<= 40 MB",
-                 _verdict(worst_rss, 40.0)))
+                 "-" if worst_rss is None or worst_mb is None
+                 else f"{worst_rss:.1f} MiB = {worst_mb:.1f} MB (worst N)", "<= 40 MB",
+                 _verdict(worst_mb, 40.0)))
     tick = {b["m"]: b for b in results.get("world_backend_tick", [])}.get(10000)
     ratio = None if not tick or "ratio" not in tick else tick["ratio"]
     rows.append(("whole world tick, M = 10 000, / numpy floor",

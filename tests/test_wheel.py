@@ -59,9 +59,13 @@ def _clean_env(venv_dir: Path) -> dict[str, str]:
 
 
 def _pip(python: Path, *args: str) -> None:
+    # --force-reinstall: the fresh venv sees the test's own site-packages (the dependencies),
+    # where column-fleet 0.1.0 is installed too; pip may then call the wheel "already
+    # installed" and put nothing in the venv (seen once in CI). Where the code then comes
+    # from is checked by the tests (`_fleet_location`).
     subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "-q",
-                    "--no-deps", *args], check=True, timeout=BUILD_TIMEOUT,
-                   capture_output=True)
+                    "--no-deps", "--force-reinstall", *args], check=True,
+                   timeout=BUILD_TIMEOUT, capture_output=True)
 
 
 def _fleet_location(python: Path, cwd: Path, env: dict[str, str]) -> dict[str, str]:

@@ -2,7 +2,8 @@
 (`zenoh.topology`, fleet.scenario.network.resolve_topology).
 
 - mesh: the world listens on the run's endpoint; every robot connects there and gossip links
-  every pair of peers (N^2 links; a leader's command reaches its follower in one hop).
+  every pair of peers (N^2 links; a leader's command reaches its follower in one hop); an
+  observer is a client of the world, as in a chain.
 - router: the launcher's router listens on the endpoint; every process is its client (N
   links; two hops per message).
 - chain: the world listens on the endpoint; robot j listens on a loopback port of its own
@@ -49,8 +50,13 @@ def plan_network(config: ScenarioConfig, topology: str, endpoint: str,
         return NetworkPlan(topology, endpoint, own_router, client, client,
                            robot_default=client)
     if topology == "mesh":
+        # The observer too is a client of the world, not a peer of the mesh: a peer hears a
+        # robot only once gossip has linked the two, which may come after the robot's first
+        # command (a recording one command short); the world routes for its clients from
+        # the moment they subscribe.
         return NetworkPlan(topology, endpoint, False, ("--listen", endpoint),
-                           ("--connect", endpoint), robot_default=("--connect", endpoint))
+                           ("--mode", "client", "--connect", endpoint),
+                           robot_default=("--connect", endpoint))
     if topology != "chain":
         raise ValueError(f"unknown topology {topology!r}")
     own = {r.id: f"tcp/127.0.0.1:{free_port()}" for r in config.robots}

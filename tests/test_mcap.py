@@ -32,7 +32,8 @@ ROBOTS = (1, 2, 3)
 def recorder_cmd(run_id: str, out: Path, endpoint: str, ready: Path) -> list[str]:
     # --wait-for alive/world: ready only once linked to the world, so robots start after it.
     return [sys.executable, "-m", "fleet", "record", "--run-id", run_id, "--out", str(out),
-            "--connect", endpoint, "--wait-for", "alive/world", "--ready-file", str(ready),
+            "--mode", "client", "--connect", endpoint, "--wait-for", "alive/world",
+            "--ready-file", str(ready),
             "--duration", "60"]
 
 

@@ -11,8 +11,9 @@ read again, slowly, by `fleet.wire.fields` to name the field and the rule it bre
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 from fleet.wire.fields import (
     QUOTE_CHARS,
@@ -89,32 +90,32 @@ def encode_stats(robot: int, counters: dict[str, dict[str, int]], last_error: st
                  "controller_errors": controller_errors})
 
 
-def decode_can(topic: str, payload: bytes) -> CanMsg:
-    """The envelope only: each frame is checked by the driver that takes it."""
+_M = TypeVar("_M", CanMsg, SensorMsg, CommandMsg)
+
+
+def _decode(topic: str, payload: bytes, cls: type[_M], fast: Callable[[bytes], _M | None],
+            check: Callable[[str, bytes], None]) -> _M:
+    """The Struct decode is the check (in C); only a refused message is read again by the
+    field-by-field `check`, which raises the `MessageError` that names the field."""
     check_size(topic, payload)
-    msg = fast_can(payload)
+    msg = fast(payload)
     if msg is not None:
         return msg
-    check_can(topic, payload)
-    refuse(topic, CanMsg, payload)
+    check(topic, payload)
+    refuse(topic, cls, payload)
+
+
+def decode_can(topic: str, payload: bytes) -> CanMsg:
+    """The envelope only: each frame is checked by the driver that takes it."""
+    return _decode(topic, payload, CanMsg, fast_can, check_can)
 
 
 def decode_sensor(topic: str, payload: bytes) -> SensorMsg:
-    check_size(topic, payload)
-    msg = fast_sensor(payload)
-    if msg is not None:
-        return msg
-    check_sensor(topic, payload)
-    refuse(topic, SensorMsg, payload)
+    return _decode(topic, payload, SensorMsg, fast_sensor, check_sensor)
 
 
 def decode_command(topic: str, payload: bytes) -> CommandMsg:
-    check_size(topic, payload)
-    msg = fast_command(payload)
-    if msg is not None:
-        return msg
-    check_command(topic, payload)
-    refuse(topic, CommandMsg, payload)
+    return _decode(topic, payload, CommandMsg, fast_command, check_command)
 
 
 def decode_control(topic: str, payload: bytes) -> ControlMsg:

@@ -340,18 +340,24 @@ class ProcessSchedule:
         return sorted((f for f in self.world_faults if f.restart_at is not None),
                       key=lambda f: f.kill_at)
 
+    def _due(self, t: float) -> list[tuple[int, tuple[int, float]]]:
+        due: dict[tuple[int, float], int] = {}
+        for f in self.robot_faults:
+            if f.robot_id is not None and f.restart_at is not None \
+                    and t >= f.restart_at - EPS_T:
+                due.setdefault((f.robot_id, f.down_until), f.robot_id)
+        return [(robot, key) for key, robot in due.items()
+                if key not in self._restarts_requested]
+
     def restarts_due(self, t: float) -> list[int]:
         """Robots whose restart falls at or before t and was not asked for yet (each once)."""
-        due = []
-        for fault in self.robot_faults:
-            robot = fault.robot_id
-            key = (robot or 0, fault.down_until)
-            if robot is None or fault.restart_at is None or key in self._restarts_requested \
-                    or t < fault.restart_at - EPS_T:
-                continue
-            self._restarts_requested.add(key)
-            due.append(robot)
-        return due
+        due = self._due(t)
+        self._restarts_requested.update(key for _, key in due)
+        return [robot for robot, _ in due]
+
+    def restart_due(self, t: float) -> bool:
+        """Whether `restarts_due(t)` would name a robot (asking asks for nothing)."""
+        return bool(self._due(t))
 
     @staticmethod
     def process_names(processes: Sequence[ProcessFault]) -> set[str]:

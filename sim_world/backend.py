@@ -44,7 +44,8 @@ class SimWorld(DrivenWorld, WorldBackend):
         self.saturation_counts = np.zeros(len(robots), dtype=int)
         self.t = 0.0
         self.drives = {r.id: _drive(r, config) for r in robots} if config.can.enabled else {}
-        self.kind = WorldKind("kinematic", can_wheels=bool(self.drives), ground_truth=True)
+        self.kind = WorldKind("kinematic", can_wheels=bool(self.drives), ground_truth=True,
+                              any_thread=True)
         self._d = np.array([r.d for r in robots[1:]])
         # The true (l, psi, beta) of the poses they were measured on (`sense_arrays`).
         self._true: tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None

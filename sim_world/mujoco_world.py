@@ -102,7 +102,8 @@ class MujocoWorld(DrivenWorld, WorldBackend):
         self.max_achieved_ratio = np.zeros(n)
         self.max_slip = np.zeros(n)  # m/s: chassis speed the wheels' rolling does not explain
         self._closed = np.ones((n, 2), dtype=bool)
-        self.kind = WorldKind("mujoco", can_wheels=bool(self.drives), ground_truth=True)
+        self.kind = WorldKind("mujoco", can_wheels=bool(self.drives), ground_truth=True,
+                              any_thread=True)
         self._d = np.array([r.d for r in robots[1:]])
 
     # --- state ------------------------------------------------------------------------

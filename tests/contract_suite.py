@@ -33,6 +33,7 @@ from fleet.wire.keys import Keys
 ROOT = Path(__file__).resolve().parent.parent
 N_ROBOTS = 3
 DT = 0.01
+TICK_TIMEOUT_S = 2.0  # the suite's scenario: long enough for a loaded machine's answers
 
 
 class FakeRobots:
@@ -105,7 +106,7 @@ class WorldContract:
     def world(self, tmp_path: Path):
         raw = yaml.safe_load((ROOT / "configs" / "paper.yaml").read_text())
         raw["duration"] = self.ticks * DT
-        raw["tick_timeout"] = 5.0
+        raw["tick_timeout"] = TICK_TIMEOUT_S
         config = tmp_path / "scenario.yaml"
         config.write_text(yaml.safe_dump(raw))
         port = free_loopback_port()
@@ -183,6 +184,31 @@ class WorldContract:
         assert all(ticks == list(range(self.ticks)) for ticks in seen.values())
         control = decode_control(keys.control(), robots.controls.get(timeout=10))
         assert control.kind == "end"
+
+    def test_a_silent_robot_holds_its_tick_for_the_timeout_then_the_run_goes_on(
+            self, world) -> None:
+        """Ticks that end at once (in the callback that completes them, issue 14) do not
+        stretch the timeout of the one that does not: it counts from that tick's readings."""
+        robots, process, out, keys, session = world
+        robots.join(1, 2, 3)
+        silent_tick, opened = 8, 0.0
+        for tick in range(self.ticks):
+            arrived = [robots.next_reading(timeout=20.0) for _ in range(N_ROBOTS)]
+            if tick == silent_tick + 1:
+                waited = max(at for *_, at in arrived) - opened
+                assert TICK_TIMEOUT_S - 0.2 <= waited < TICK_TIMEOUT_S + 1.5, waited
+            opened = max(at for *_, at in arrived)
+            for robot in (1, 2, 3):
+                if not (robot == 3 and tick == silent_tick):
+                    robots.answer(robot, tick)
+        robots.controls.get(timeout=10)
+        for robot in (1, 2, 3):
+            session.put(keys.stats(robot), encode_stats(robot, {}, ""))
+        assert process.wait(timeout=30) == 0
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["outcome"] == "completed"
+        assert summary["ticks_completed"] == self.ticks
+        assert summary["world"]["tick_timeouts"] == {"3": 1}
 
     def test_a_malformed_command_is_counted_and_dropped(self, world) -> None:
         robots, process, out, keys, session = world

@@ -108,6 +108,10 @@ def test_distributed_lockstep_matches_a_single_process_computation(paper_run) ->
     assert recorded.keys() == expected.keys()
     worst = max(abs(recorded[k] - expected[k]) for k in expected)
     assert worst < 1e-6, worst
+    # Issue 14: every tick but the last ended in the callback that completed its barrier
+    # (fleet.world.lockstep); the same numbers as a main-thread step, off the hand-off.
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["ticks_ended_in_callback"] == summary["ticks_completed"] - 1
 
 
 def test_same_seed_with_noise_gives_identical_errors(tmp_path: Path) -> None:

@@ -34,12 +34,12 @@ class Answers:
     def __init__(self, keys: Keys, robot_ids: tuple[int, ...], realtime: bool,
                  counters: LinkCounters, stats: WorldStats, inbox: Inbox,
                  active: Set[int], faults: Callable[[str], FaultyLink | None],
-                 lock: threading.Lock | None = None) -> None:
+                 lock: threading.RLock | None = None) -> None:
         self.keys, self.robot_ids, self.realtime = keys, robot_ids, realtime
         self._faults = faults
         self.in_links: dict[str, InLink] = {}  # by link name, made on a robot's first answer
         self.counters, self.stats, self.inbox, self.active = counters, stats, inbox, active
-        self.lock = threading.Lock() if lock is None else lock  # shared with the roster
+        self.lock = threading.RLock() if lock is None else lock  # shared with the roster
         self.tick = 0
         self.running = False
         # The answers to the open tick (None between ticks).
@@ -48,13 +48,19 @@ class Answers:
         # Issue 15: the freshness rules, and the tick of the command each robot's would replace.
         self.guard: WorldGuard | None = None
         self.held_tick: Callable[[int], int] = lambda robot: -1
+        # The lockstep clock's (fleet.world.lockstep): called under `lock` when the open
+        # tick's barrier completes; None: the main thread is woken instead.
+        self.on_complete: Callable[[], None] | None = None
 
     def callback(self, kind: str) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
             with self.lock:
                 self.handle(kind, str(sample.key_expr), sample.payload.to_bytes())
                 if self.pending is not None and self.pending.keys() >= self.active:
-                    self.inbox.put("barrier")
+                    if self.on_complete is not None:
+                        self.on_complete()
+                    else:
+                        self.inbox.put("barrier")
         return on_sample
 
     def complete(self) -> bool:

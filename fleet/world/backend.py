@@ -29,6 +29,9 @@ class WorldKind:
     name: str  # "kinematic", "physics", "hardware", ...
     can_wheels: bool  # robots drive it by CAN frames to motor drivers, not by (v, w)
     ground_truth: bool  # it knows the true poses (a simulator does, hardware does not)
+    #: Its sense/actuate may be called from any thread, one at a time: a lockstep tick may
+    #: then end in the Zenoh callback that completes its barrier (`fleet.world.lockstep`).
+    any_thread: bool = False
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,12 @@ class ProcessFaults:
         self.resume = resume
         self.tell_launcher, self.wait, self.flush, self.kill = tell_launcher, wait, flush, kill
 
+    def quiet_at(self, t: float) -> bool:
+        """Whether `at(t)` neither kills the world nor waits for a restart (it may still
+        readmit a returned robot): the tick starting at t can begin in any thread."""
+        return (self.resume or self.schedule.world_kill_at(t) is None) \
+            and not self.schedule.restart_due(t)
+
     def at(self, t: float, timeout: float) -> None:
         """Lost robots that are back rejoin; the world kill and the robot restarts that fall
         on the tick starting at t. Raises `RobotLost` if a restarted robot is not alive and

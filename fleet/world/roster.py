@@ -30,10 +30,10 @@ class Roster:
 
     def __init__(self, robot_ids: tuple[int, ...], schedule: ProcessSchedule, events: Events,
                  router_lost: Callable[[], bool] = lambda: False,
-                 lock: threading.Lock | None = None) -> None:
+                 lock: threading.RLock | None = None) -> None:
         self.robot_ids, self.schedule, self.events = robot_ids, schedule, events
         self.router_lost = router_lost
-        self.lock = threading.Lock() if lock is None else lock
+        self.lock = threading.RLock() if lock is None else lock
         self.alive: set[int] = set()
         self.matched: set[int] = set()
         self.active: set[int] = set(robot_ids)  # robots in the lockstep barrier

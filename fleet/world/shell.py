@@ -43,6 +43,7 @@ from fleet.world.backend import WorldBackend
 from fleet.world.can_side import CanSide
 from fleet.world.events import EventLog
 from fleet.world.guard import RouterLost, RouterWatch, WorldGuard
+from fleet.world.lockstep import LockstepClock
 from fleet.world.process_faults import ProcessFaults, RobotLost
 from fleet.world.reports import RobotReports
 from fleet.world.roster import Roster
@@ -73,7 +74,10 @@ class WorldNode:
         self.stats = WorldStats()
         schedule = ProcessSchedule(config.faults.processes, config.dt)
         self.events = EventLog(out_dir / "events.jsonl", append=resume)
-        self.lock = threading.Lock()  # what Zenoh's thread touches: answers, the barrier
+        # What Zenoh's threads touch: the answers, the barrier and, when a callback ends a
+        # lockstep tick (fleet.world.lockstep), the whole step; reentrant, as the main
+        # thread's inbox handling holds it too.
+        self.lock = threading.RLock()
         self.guard = WorldGuard(config, keys, list(self.robot_ids))  # issue 15: what is refused
         self.roster = Roster(self.robot_ids, schedule, self.events, lock=self.lock,
                              router_lost=lambda: self.guard.router is not None
@@ -85,22 +89,27 @@ class WorldNode:
                                lock=self.lock)
         self.answers.guard, self.answers.held_tick = self.guard, self.held.tick_of
         self.faults = ProcessFaults(schedule, self.roster, self.events, resume=resume,
-                                    tell_launcher=self._tell_launcher, wait=self._wait,
+                                    tell_launcher=self._tell_launcher, wait=self.wait,
                                     flush=self._flush_files)
         self.reports = RobotReports(self.guard)
         self.ticks_done = self.first_tick = 0  # ticks_done counts from tick 0
         self.can: CanSide | None = None
+        self.lockstep: LockstepClock | None = None
 
     # --- what arrives ----------------------------------------------------------------------
 
     def _handle(self, item: tuple[str, str, bytes]) -> None:
-        """Apply one inbox item (control plane: liveliness, stats, signals) to the state."""
+        """Apply one inbox item (control plane: liveliness, stats, signals) to the state,
+        under the lock: a Zenoh callback may be ending a tick meanwhile."""
         kind, key, payload = item
         if kind == "stop":
             raise RunStopped(key)
+        with self.lock:
+            self._apply(kind, key, payload)
+
+    def _apply(self, kind: str, key: str, payload: bytes) -> None:
         if kind in ("joined", "left"):
-            with self.lock:
-                self._liveliness(kind, key)
+            self._liveliness(kind, key)
         elif kind in ("matched", "unmatched"):  # the key is the robot's id
             self.roster.matching(int(key), kind == "matched")
         elif kind == "claim":  # fleet.node.idclaim: who got which id, or why not
@@ -128,7 +137,7 @@ class WorldNode:
         elif self.roster.left(robot, t, tick, self.answers.running):
             self.held.stand(robot, tick, t)
 
-    def _wait(self, until: Callable[[], bool], timeout: float) -> bool:
+    def wait(self, until: Callable[[], bool], timeout: float) -> bool:
         """Handle inbox items until `until()` holds or `timeout` s pass; True if it holds."""
         deadline = time.monotonic() + timeout
         while True:
@@ -189,8 +198,8 @@ class WorldNode:
             def ready() -> bool:
                 return self.roster.everyone_ready() or bool(self.reports.refused)
 
-            if not (self._wait(ready, startup_timeout) if self.can is None else
-                    self.can.wait_serving_drivers(self._wait, ready, startup_timeout,
+            if not (self.wait(ready, startup_timeout) if self.can is None else
+                    self.can.wait_serving_drivers(self.wait, ready, startup_timeout,
                                                   self.ticks_done, self.ticks_done * dt)):
                 raise TimeoutError(f"robots not alive after {startup_timeout:g} s: "
                                    f"{self.roster.not_ready()}")
@@ -216,14 +225,15 @@ class WorldNode:
                 if self.roster.lost and outcome == "completed":
                     outcome, error = "robot_lost", "; ".join(self.roster.lost.values())
                 outcome, error = self.guard.verdict(outcome, error)
-                self.answers.running = False
+                with self.lock:  # after a callback's step, if one is under way
+                    self.answers.running = False
                 sim_wall = time.monotonic() - t_sim
             reporting = set(self.robot_ids) & self.roster.alive  # those alive answer at once
             self.guard.sent_end = True  # the control messages heard from now on are ours
             self.reports.links.clear()  # a robot's mid-run report is not its final one
             wired.control.put(encode_control(ControlMsg("end", self.answers.tick)))
             with contextlib.suppress(RunStopped, RobotLost):
-                self._wait(lambda: set(self.reports.links) >= reporting, STATS_TIMEOUT_S)
+                self.wait(lambda: set(self.reports.links) >= reporting, STATS_TIMEOUT_S)
             summary = build_summary(
                 outcome=outcome, error=error, ticks_done=self.ticks_done,
                 ticks_planned=self.config.n_ticks, dt=self.config.dt,
@@ -235,6 +245,9 @@ class WorldNode:
                 controller_errors=self.reports.controller_errors,
                 sensor_faults=sensors.faults, backend=self.backend)
             summary["robots_rejoined"] = self.roster.rejoined
+            # Issue 14: how many lockstep ticks ended in the callback that completed them.
+            summary["ticks_ended_in_callback"] = (0 if self.lockstep is None
+                                                  else self.lockstep.ended_in_callback)
             summary.update(self.guard.summary(summary["links"]))  # issue 15: data_refused, ...
             self.recorder.write_summary(summary)
             return summary
@@ -253,34 +266,28 @@ class WorldNode:
                           tick=self.first_tick)
 
     def _run_clock(self, sensors: SensorSide, startup_timeout: float) -> None:
-        dt, lockstep = self.config.dt, self.config.clock == "lockstep"
+        dt = self.config.dt
+        if self.config.clock == "lockstep":
+            self.lockstep = LockstepClock(self, sensors, startup_timeout)
+            self.lockstep.run()
+            return
         start = time.monotonic() - self.first_tick * dt
         for k in range(self.first_tick, self.config.n_ticks):
             t = k * dt
             self.answers.open(k)
-            self.faults.at(t, startup_timeout if lockstep else 0.0)
+            self.faults.at(t, 0.0)
             sensors.publish(self.backend.sense_arrays(k, t), k, t, self.roster.active)
-            if lockstep:
-                # `active` shrinks when a robot dies mid-tick: the tick ends without it.
-                if not self._wait(self.answers.complete, self.config.tick_timeout):
-                    missing = self.answers.missing()
-                    for robot in missing:
-                        self.stats.bump(self.stats.tick_timeouts, robot)
-                    log.warning("tick %d: no answer from %s within %g s", k, missing,
-                                self.config.tick_timeout)
-                self._end_tick(self.answers.close(), t)
-                continue
             # Realtime: answers to tick k arrive during the period; whatever is in by the next
             # tick boundary applies over it.
-            self._wait(lambda: False, max(0.0, start + (k + 1) * dt - time.monotonic()))
+            self.wait(lambda: False, max(0.0, start + (k + 1) * dt - time.monotonic()))
             pending = self.answers.close()
             for robot in self.robot_ids:
                 msg = pending.get(robot)
                 if msg is None or msg.tick < k:
                     self.stats.bump(self.stats.missing_commands, robot)
-            self._end_tick(pending, t)
+            self.end_tick(pending, t)
 
-    def _end_tick(self, pending: dict[int, Answer], t: float) -> None:
+    def end_tick(self, pending: dict[int, Answer], t: float) -> None:
         self.step.step(self.answers.tick, t, pending, self.answers.take_frames())
         self.ticks_done = self.answers.tick + 1
 

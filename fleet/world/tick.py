@@ -77,6 +77,14 @@ class TickStep:
              frames: Mapping[int, list[CanMsg]]) -> None:
         """Tick `tick` (at time t) ends: `pending` are the robots' answers to it, `frames`
         the CAN envelopes heard since the last step, in robot order."""
+        self.advance(tick, t, pending, frames)()
+
+    def advance(self, tick: int, t: float, pending: Mapping[int, Answer],
+                frames: Mapping[int, list[CanMsg]]) -> Callable[[], None]:
+        """The part of `step` the next tick's readings depend on: the commands applied and
+        the world moved on by dt. Returns the rest (tick `tick`'s rows, its truth message,
+        the progress line), which the caller may run once the next readings are out: the
+        column then computes while the world records (`fleet.world.lockstep`)."""
         config, backend = self.config, self.backend
         ellipses: dict[int, float] = {}
         sent: dict[int, tuple[float, float]] = {}
@@ -90,26 +98,30 @@ class TickStep:
                 spec = config.robot(robot)
                 sent[robot] = msg.sent
                 ellipses[robot] = ellipse_value(msg.sent[0], msg.sent[1], spec.a, spec.b)
-        poses, errors = backend.truth(), backend.formation_errors()
+        poses, errors = backend.truth(), backend.formation_errors()  # before the step
         applied = (backend.actuate_arrays(None, None, config.dt) if self.can is not None
                    else backend.actuate_arrays(self.held.v, self.held.w, config.dt))
         if self.can is not None:
             self.can.publish_driver_frames(tick, t + config.dt)
         self.tick_walls.append(time.perf_counter())
-        if poses is not None and errors is not None:
-            if applied is None:
-                raise ValueError(f"{type(backend).__name__} knows the poses but did not say "
-                                 f"every robot's applied (v, w)")
-            rows = TickRows.of(poses, applied, errors)  # once, for the CSVs and the truth
-            self.recorder.record_tick(t, rows, ellipses, sent)
-            # One message per tick for observers (recorder, viewer): poses live only here.
-            # Built only while one listens (a put nobody hears is lost anyway): the tick's
-            # end is on the column's critical path. The events are taken either way.
-            events = self.events.take()
-            if self.truth.matching_status.matching:
-                self.truth.put(encode_truth(truth_message(config, tick, t, rows, sent,
-                                                          events)))
-        else:
-            self.recorder.record_commands(t, sent)  # a world without ground truth
-        if tick % PROGRESS_EVERY == 0 or tick == config.n_ticks - 1:
-            self.tell_launcher({"tick": tick + 1, "ticks": config.n_ticks})
+        if poses is not None and errors is not None and applied is None:
+            raise ValueError(f"{type(backend).__name__} knows the poses but did not say "
+                             f"every robot's applied (v, w)")
+        # Taken now: what the next tick's start logs belongs to the next tick's message.
+        events = self.events.take() if poses is not None and errors is not None else None
+
+        def record() -> None:
+            if poses is not None and errors is not None and applied is not None:
+                rows = TickRows.of(poses, applied, errors)  # once, for the CSVs and the truth
+                self.recorder.record_tick(t, rows, ellipses, sent)
+                # One message per tick for observers (recorder, viewer): poses live only
+                # here. Built only while one listens (a put nobody hears is lost anyway):
+                # the tick's end is on the column's critical path.
+                if self.truth.matching_status.matching:
+                    self.truth.put(encode_truth(truth_message(config, tick, t, rows, sent,
+                                                              events or [])))
+            else:
+                self.recorder.record_commands(t, sent)  # a world without ground truth
+            if tick % PROGRESS_EVERY == 0 or tick == config.n_ticks - 1:
+                self.tell_launcher({"tick": tick + 1, "ticks": config.n_ticks})
+        return record

@@ -66,9 +66,9 @@ def _session_options(args: argparse.Namespace, config: ScenarioConfig,
 
 def _die_with_parent() -> None:
     """A process started by `fleet run` ends when its parent does: no orphans (Linux)."""
-    from fleet.node.children import die_with_parent
+    from fleet.node.children import PARENT_ENV, die_with_parent
 
-    parent = os.environ.get("FLEET_PARENT_PID")
+    parent = os.environ.get(PARENT_ENV)
     if parent and not die_with_parent(int(parent)):
         sys.exit(1)
 

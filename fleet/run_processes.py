@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from fleet.node.children import fleet_argv, start_child
+from fleet.node.children import start_fleet_child
 from fleet.runfolder.outdir import describe_exit
 
 STOP_GRACE_S = 3.0  # SIGTERM, then this long, then SIGKILL
@@ -34,7 +34,6 @@ class Child:
 
 def _child_env() -> dict[str, str]:
     env = dict(os.environ)
-    env["FLEET_PARENT_PID"] = str(os.getpid())
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
 
@@ -48,13 +47,17 @@ class Fleet:
         self.terminated: set[int] = set()  # ids of the children `stop` had to end
         (out_dir / "logs").mkdir(parents=True, exist_ok=True)
 
-    def start(self, name: str, args: Sequence[str], stdout: int | None = None) -> Child:
+    def start(self, name: str, args: Sequence[str], stdout: int | None = None,
+              pass_fds: Sequence[int] = ()) -> Child:
+        """Start `fleet ARGS` as the child `name`, logging to logs/<name>.log. Every child
+        of a run is a subcommand that dies with its parent by itself: no guard process
+        (fleet.node.children.start_fleet_child)."""
         log_path = self.out_dir / "logs" / f"{name}.log"
         log_file = open(log_path, "ab")  # a restarted process continues its log
-        process = start_child(
-            fleet_argv(*args), stdin=subprocess.DEVNULL,
+        process = start_fleet_child(
+            args, _child_env(), stdin=subprocess.DEVNULL,
             stdout=stdout if stdout is not None else log_file, stderr=log_file,
-            env=_child_env())
+            pass_fds=tuple(pass_fds))
         child = Child(name, process, log_path, log_file)
         self.children.append(child)
         return child

@@ -69,6 +69,31 @@ def test_a_robot_killed_during_start_up_fails_the_run_at_once(tmp_path: Path) ->
     assert not any(is_running(p) for p in pids)
 
 
+@pytest.mark.parametrize("moment", ["robots_importing", "ticking"])
+def test_a_sigkilled_launcher_leaves_no_process_behind(tmp_path: Path, moment: str) -> None:
+    """No guard process stands between the launcher and its children: each asks for its
+    own death signal, and one whose parent died before it could exits instead of starting."""
+    out = tmp_path / moment
+    parent = start_run(PAPER, out, "--duration", "600")
+    pids: list[int] = []
+    try:
+        def robots() -> list[int]:
+            pids[:] = sorted(set(pids) | set(_descendants(parent.pid)))
+            return [p for p in pids if is_running(p)
+                    and "\x00robot\x00" in Path(f"/proc/{p}/cmdline").read_text()]
+        wait_until(lambda: len(robots()) == 3, 30, "the three robot processes")
+        if moment == "ticking":
+            wait_for_ticks(out, 4096)
+        robots()
+        parent.kill()
+        parent.wait(timeout=10)
+        wait_until(lambda: not any(is_running(p) for p in pids), 30,
+                   f"the children of a SIGKILLed launcher to go ({moment})")
+    finally:
+        kill_all([parent.pid, *pids])
+    assert len(pids) >= 4  # the world and three robots
+
+
 def test_ctrl_c_at_random_moments_always_leaves_a_summary_that_agrees(tmp_path: Path) -> None:
     """SIGINT to the process group, as a terminal sends it, at seeded random moments from
     the launcher's first imports to the end of the run. (Not in the interpreter's own

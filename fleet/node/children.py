@@ -6,6 +6,13 @@ execs the real command: an abandoned run cleans up after itself even when its pa
 SIGKILLed. A wrapper process rather than `preexec_fn`, because the sweep starts its runs
 from worker threads, where `preexec_fn` may deadlock between fork and exec.
 
+A `fleet` subcommand that asks for the death signal itself, first thing in its command
+(``FLEET_PARENT_PID``, `die_with_parent`: the world, a robot, the router, the recorder, the
+viewer), is started without the guard (`start_fleet_child`): the guard costs a second
+interpreter start, ~30 ms of CPU per process, 3 s of a 100-robot start-up on 2 cores
+(issue 14). Its parent's death before that point is seen by the check there: the child
+exits instead of starting.
+
 The death signal is tied to the parent *thread* that started the child: start a child
 from a thread that lives as long as the child should.
 """
@@ -23,6 +30,7 @@ from typing import Any
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 GUARD_MODULE = "fleet.node.orphan_guard"
+PARENT_ENV = "FLEET_PARENT_PID"  # read by a `fleet` subcommand that dies with its parent
 
 
 def die_with_parent(parent_pid: int, sig: int = signal.SIGTERM) -> bool:
@@ -51,6 +59,14 @@ def start_child(argv: Sequence[str], **popen: Any) -> subprocess.Popen:
     """Start `argv` as a child that gets SIGTERM if this process dies; `popen` goes to
     subprocess.Popen (stdin, stdout, stderr, env, start_new_session, ...)."""
     return subprocess.Popen(guarded(argv), **popen)
+
+
+def start_fleet_child(args: Sequence[str], env: dict[str, str], **popen: Any
+                      ) -> subprocess.Popen:
+    """Start the `fleet` subcommand `args`, one that calls `die_with_parent` itself, with
+    `env` and ``FLEET_PARENT_PID`` (this process); `popen` goes to subprocess.Popen."""
+    return subprocess.Popen(fleet_argv(*args), env={**env, PARENT_ENV: str(os.getpid())},
+                            **popen)
 
 
 def stop_children(processes: Iterable[subprocess.Popen], grace: float) -> None:

@@ -10,8 +10,6 @@ or looks like a path, is left alone.
 
 from __future__ import annotations
 
-import importlib.util
-import shutil
 from pathlib import Path
 
 SCENARIO_SUFFIXES = (".yaml", ".yml")
@@ -28,6 +26,8 @@ def examples_root() -> Path:
     checkout = Path(__file__).resolve().parents[2]  # fleet/scenario/catalog.py
     if (checkout / "configs").is_dir() and (checkout / "pyproject.toml").is_file():
         return checkout / "configs"
+    import importlib.util  # (here: every process of a run imports this module, issue 14)
+
     try:
         # A data-only package (no __init__.py): a namespace package, with a folder.
         spec = importlib.util.find_spec("fleet.examples")
@@ -80,6 +80,8 @@ def resolve_scenario(name_or_path: str) -> str:
 def copy_examples(dest: Path | str) -> list[Path]:
     """Copy every shipped file (scenarios, sweeps, security configs) into `dest`, keeping
     the folders; refuses to overwrite a file that is already there."""
+    import shutil
+
     root, dest = examples_root(), Path(dest)
     files = [p for p in sorted(root.rglob("*"))
              if p.is_file() and "__pycache__" not in p.parts and p.suffix != ".py"]

@@ -46,7 +46,7 @@ from fleet.node.session import (
     add_zenoh_arguments,
 )
 from fleet.scenario.catalog import CatalogError
-from fleet.scenario.config import ConfigError
+from fleet.scenario.errors import ConfigError
 from fleet.scenario.network import TOPOLOGIES
 
 
@@ -217,6 +217,8 @@ def build_parser() -> argparse.ArgumentParser:
                                        "a container's id); the same key gets the same id")
     p.add_argument("--startup-timeout", type=float, default=60.0,
                    help="s to wait for the world (and the follower) to subscribe")
+    # `fleet run`'s own: the scenario it loaded, in an inherited fd (fleet.scenario.handoff)
+    p.add_argument("--resolved-fd", type=int, help=argparse.SUPPRESS)
     p.set_defaults(func=cmd_robot)
 
     p = sub.add_parser("can-bridge", help="bridge one robot's CAN frames between Zenoh and a "

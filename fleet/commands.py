@@ -24,11 +24,19 @@ from fleet.node.session import (
     robot_options,
     world_options,
 )
-from fleet.scenario.config import ConfigError, ScenarioConfig, load_config, parse_set
+from fleet.scenario.errors import ConfigError
+from fleet.scenario.runtime import ScenarioConfig
+
+# (fleet.scenario.config, the YAML loader, is imported where a command loads a file: a
+# robot that `fleet run` started gets its scenario already loaded, issue 14.)
 
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
     """``--set key=value`` pairs; the value is read as YAML (numbers, lists, strings)."""
+    if not items:
+        return {}
+    from fleet.scenario.config import parse_set
+
     return parse_set(items)
 
 
@@ -43,10 +51,20 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 def _load(args: argparse.Namespace, *, resources: bool = False
           ) -> tuple[ScenarioConfig, dict[str, Any]]:
     """The loading step (fleet.preflight): the model, the registry, Theorem 1; with
-    `resources` (fleet run) the resource pre-flight too."""
+    `resources` (fleet run) the resource pre-flight too. A robot that `fleet run` started
+    reads the scenario the launcher loaded instead (`--resolved-fd`, fleet.scenario.handoff)."""
+    overrides = _overrides(args)
+    fd = getattr(args, "resolved_fd", None)
+    if fd is not None:
+        if overrides or args.allow_infeasible:
+            raise ConfigError("--resolved-fd", str(fd), "the scenario handed over is final: "
+                                                        "no --set, --seed, --duration, --clock "
+                                                        "or --allow-infeasible with it")
+        from fleet.scenario.handoff import read_fd
+
+        return read_fd(fd, args.config), {}
     from fleet.preflight import load_scenario
 
-    overrides = _overrides(args)
     config = load_scenario(args.config, overrides,
                            allow_infeasible=True if args.allow_infeasible else None,
                            resources=resources,
@@ -281,6 +299,7 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from fleet.compare import format_table, run_compare
+    from fleet.scenario.config import load_config
 
     load_config(args.config)  # a broken config fails here, naming the key, before any run
     out = args.out or Path("runs") / f"compare-{Path(args.config).stem}"

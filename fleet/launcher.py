@@ -3,7 +3,9 @@ them all at the end or on Ctrl+C, and leave no orphan behind."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
 import queue
 import secrets
 import signal
@@ -30,6 +32,7 @@ from fleet.run_processes import (
 )
 from fleet.runfolder.outdir import claim, close_summary, describe_exit, read_summary
 from fleet.scenario.config import ConfigError, ScenarioConfig
+from fleet.scenario.handoff import handoff_fd
 from fleet.scenario.network import resolve_topology, topology_problem
 from fleet.topology import plan_network
 
@@ -105,6 +108,15 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
     if net.topology == "chain" and config.zenoh.topology != "chain":
         # The processes load the scenario themselves: tell them it is a chain (gossip off).
         common += ["--set", 'zenoh.topology="chain"']
+        config_for_robots = dataclasses.replace(
+            config, zenoh=dataclasses.replace(config.zenoh, topology="chain"))
+    else:
+        config_for_robots = config
+    # The robots get the scenario as loaded here, overrides and all (fleet.scenario.handoff):
+    # none of them parses and checks the YAML again.
+    handoff = handoff_fd(config_for_robots)
+    robot_common = common if handoff is None else [config_path, "--run-id", run_id,
+                                                   "--resolved-fd", str(handoff)]
     schedule = ProcessSchedule(config.faults.processes, config.dt)
     scheduled = schedule.process_names(config.faults.processes)
     world_restarts = schedule.world_restarts()
@@ -125,10 +137,11 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
                                                f"(log: {child.log_path})")
 
     def start_robot(robot_id: int) -> None:
-        fleet.start(f"robot-{robot_id}", ["robot", *common, "--id", str(robot_id),
+        fleet.start(f"robot-{robot_id}", ["robot", *robot_common, "--id", str(robot_id),
                                           *net.robot(robot_id),
                                           *_zenoh_config_arg(config.robot(robot_id).zenoh_config),
-                                          *extra_robot_args])
+                                          *extra_robot_args],
+                    pass_fds=() if handoff is None else (handoff,))
 
     def on_progress(tick: int) -> None:
         nonlocal started
@@ -192,6 +205,8 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
     finally:
         bar.close()
         fleet.stop()
+        if handoff is not None:
+            os.close(handoff)
     result = _close(out_dir, config, fleet, world, scheduled, abort,
                     signalled=stop.signal is not None)
     if recorder is not None:

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 from fleet.faults import ProcessSchedule, build_link
 from fleet.node.freshness import ReceiveGuard
 from fleet.node.links import InLink, LinkCounters, OutLink
-from fleet.scenario.config import SafetySpec, ScenarioConfig
+from fleet.scenario.runtime import SafetySpec, ScenarioConfig
 from fleet.wire.contract import (
     CanMsg,
     Command,

@@ -23,7 +23,7 @@ import zenoh
 from fleet.node.inbox import Inbox
 from fleet.node.links import OutLink
 from fleet.node.session import MSGPACK, SessionOptions, make_config
-from fleet.scenario.config import ScenarioConfig
+from fleet.scenario.runtime import ScenarioConfig
 from fleet.wire.contract import encode_stats
 from fleet.wire.keys import Keys, can_tx_link, command_link
 from robots.logic import RobotLogic

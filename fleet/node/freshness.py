@@ -18,7 +18,7 @@ from fleet.wire.contract import MessageError
 from fleet.wire.rules import clock_rule, envelope_rule, replace_rule
 
 if TYPE_CHECKING:  # for the annotations only
-    from fleet.scenario.config import ScenarioConfig
+    from fleet.scenario.runtime import ScenarioConfig
 
 JITTER_SIGMAS = 8.0  # half-normal jitter beyond 8 sigma: probability ~1e-15 per message
 MARGIN_S = 0.1  # s on top of the faults' worst delay (lockstep: no wall-clock lateness)

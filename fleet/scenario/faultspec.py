@@ -16,7 +16,6 @@ from typing import Annotated, Any, Literal, TypeVar
 
 from msgspec import Meta, Struct
 
-from fleet.scenario import typed
 from fleet.scenario.driver_faults import DriverFault
 
 Probability = Annotated[float, Meta(ge=0, le=1)]
@@ -42,6 +41,8 @@ class _Strict(Struct, forbid_unknown_fields=True):
     @classmethod
     def from_mapping(cls: type[S], mapping: Any, where: str, path: str = "") -> S:
         """Validate a config mapping; errors read "<where>: <path>.<key>: <rule>, got ..."."""
+        from fleet.scenario import typed  # (the loader's: a robot gets its plan decoded)
+
         return typed.convert({} if mapping is None else mapping, cls, where, path=path)
 
     def as_dict(self) -> dict[str, Any]:

@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from fleet.scenario import model
 from fleet.scenario.errors import ConfigError, got, join_key
 from fleet.scenario.runtime import AUTO_ROUTER_ABOVE, ZenohSpec
+
+if TYPE_CHECKING:  # a robot that `fleet run` started checks endpoints, but has no model
+    from fleet.scenario import model
 
 TOPOLOGIES = ("mesh", "router", "chain")  # what `auto` resolves to (`resolve_topology`)
 

@@ -131,17 +131,17 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
             return
         for child in fleet.children:
             code = child.process.poll()
-            if child is not world and code is not None:
+            # (a fork server that fails costs only speed: robots start without it)
+            if child is not world and code is not None and child.name != "forkserver":
                 raise Abort("startup_failed", f"{child.name} exited with "
                                                f"{describe_exit(code)} during start-up "
                                                f"(log: {child.log_path})")
 
     def start_robot(robot_id: int) -> None:
-        fleet.start(f"robot-{robot_id}", ["robot", *robot_common, "--id", str(robot_id),
-                                          *net.robot(robot_id),
-                                          *_zenoh_config_arg(config.robot(robot_id).zenoh_config),
-                                          *extra_robot_args],
-                    pass_fds=() if handoff is None else (handoff,))
+        fleet.start_robot(f"robot-{robot_id}", [
+            "robot", *robot_common, "--id", str(robot_id), *net.robot(robot_id),
+            *_zenoh_config_arg(config.robot(robot_id).zenoh_config), *extra_robot_args],
+            () if handoff is None else (handoff,), watch)
 
     def on_progress(tick: int) -> None:
         nonlocal started
@@ -157,6 +157,8 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
         if net.start_router:
             # Our own router on the run's endpoint; the world and the robots are its clients.
             _start_router(fleet, endpoint, config.zenoh.router_config, watch)
+        if handoff is not None:  # it imports while the world starts (fleet.forkserver)
+            fleet.start_forkserver((handoff,))
         world_args = ["world", *common, "--out", str(out_dir), *net.world, "--progress",
                       *_zenoh_config_arg(config.zenoh.world_config), *extra_world_args]
         def on_listening() -> None:
@@ -183,6 +185,9 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
                   if live_port else "live: see logs/viewer.log for the port", file=sys.stderr)
         for robot in config.robots:
             start_robot(robot.id)
+        if not any(f.robot_id is not None and f.restart_at is not None
+                   for f in config.faults.processes):
+            fleet.close_forkserver()  # no robot to restart: the run is its usual processes
         while True:
             world_exit = _follow_world(world, on_progress, start_robot, watch, on_listening)
             if world_exit == -signal.SIGKILL and world_restarts:
@@ -195,7 +200,7 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
             break
         deadline = time.monotonic() + ROBOT_EXIT_GRACE_S
         for child in fleet.running():
-            if child.name in ("router", "recorder", "viewer"):
+            if child.name in ("router", "recorder", "viewer", "forkserver"):
                 continue  # they serve until told to stop
             while child.process.poll() is None and time.monotonic() < deadline:
                 stop.check()

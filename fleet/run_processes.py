@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from fleet import forkserver
 from fleet.node.children import start_fleet_child
 from fleet.runfolder.outdir import describe_exit
 
@@ -27,7 +28,7 @@ READY_TIMEOUT_S = 20.0
 @dataclass
 class Child:
     name: str
-    process: subprocess.Popen
+    process: subprocess.Popen | forkserver.ForkedProcess
     log_path: Path
     log_file: IO[bytes] = field(repr=False)
 
@@ -45,20 +46,51 @@ class Fleet:
         self.out_dir = out_dir
         self.children: list[Child] = []
         self.terminated: set[int] = set()  # ids of the children `stop` had to end
+        self.forks: forkserver.ForkServer | None = None
         (out_dir / "logs").mkdir(parents=True, exist_ok=True)
 
     def start(self, name: str, args: Sequence[str], stdout: int | None = None,
-              pass_fds: Sequence[int] = ()) -> Child:
+              pass_fds: Sequence[int] = (), module: str = "fleet",
+              stdin: int = subprocess.DEVNULL) -> Child:
         """Start `fleet ARGS` as the child `name`, logging to logs/<name>.log. Every child
         of a run is a subcommand that dies with its parent by itself: no guard process
         (fleet.node.children.start_fleet_child)."""
         log_path = self.out_dir / "logs" / f"{name}.log"
         log_file = open(log_path, "ab")  # a restarted process continues its log
         process = start_fleet_child(
-            args, _child_env(), stdin=subprocess.DEVNULL,
+            args, _child_env(), module=module, stdin=stdin,
             stdout=stdout if stdout is not None else log_file, stderr=log_file,
             pass_fds=tuple(pass_fds))
         child = Child(name, process, log_path, log_file)
+        self.children.append(child)
+        return child
+
+    def start_forkserver(self, pass_fds: Sequence[int]) -> None:
+        """Start the robots' fork server (fleet.forkserver) where there can be one; the
+        robots it forks inherit `pass_fds` from it."""
+        if not forkserver.available() or not forkserver.become_subreaper():
+            return
+        child = self.start("forkserver", forkserver.server_args(), stdout=subprocess.PIPE,
+                           pass_fds=pass_fds, module=forkserver.MODULE, stdin=subprocess.PIPE)
+        assert isinstance(child.process, subprocess.Popen)
+        self.forks = forkserver.ForkServer(child.process, READY_TIMEOUT_S)
+
+    def close_forkserver(self) -> None:
+        """No more robots through the fork server: it ends (a robot started later is its
+        own interpreter)."""
+        if self.forks is not None:
+            self.forks.close()
+            self.forks = None
+
+    def start_robot(self, name: str, args: Sequence[str], pass_fds: Sequence[int],
+                    watch: Callable[[], None]) -> Child:
+        """A robot, forked by the fork server if there is one, else its own interpreter."""
+        log_path = self.out_dir / "logs" / f"{name}.log"
+        process = (self.forks.spawn(args, str(log_path), watch)
+                   if self.forks is not None else None)
+        if process is None:
+            return self.start(name, args, pass_fds=pass_fds)
+        child = Child(name, process, log_path, open(log_path, "ab"))
         self.children.append(child)
         return child
 
@@ -67,7 +99,10 @@ class Fleet:
 
     def stop(self, grace: float = STOP_GRACE_S) -> None:
         """SIGTERM every child still running, SIGKILL what is left after `grace`."""
+        self.close_forkserver()  # it ends on its own at that
         for child in self.running():
+            if child.name == "forkserver":
+                continue
             self.terminated.add(id(child))
             child.process.send_signal(signal.SIGTERM)
         deadline = time.monotonic() + grace

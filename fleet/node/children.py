@@ -61,12 +61,13 @@ def start_child(argv: Sequence[str], **popen: Any) -> subprocess.Popen:
     return subprocess.Popen(guarded(argv), **popen)
 
 
-def start_fleet_child(args: Sequence[str], env: dict[str, str], **popen: Any
-                      ) -> subprocess.Popen:
-    """Start the `fleet` subcommand `args`, one that calls `die_with_parent` itself, with
-    `env` and ``FLEET_PARENT_PID`` (this process); `popen` goes to subprocess.Popen."""
-    return subprocess.Popen(fleet_argv(*args), env={**env, PARENT_ENV: str(os.getpid())},
-                            **popen)
+def start_fleet_child(args: Sequence[str], env: dict[str, str], module: str = "fleet",
+                      **popen: Any) -> subprocess.Popen:
+    """Start ``python -m MODULE ARGS`` (a `fleet` subcommand), one that calls
+    `die_with_parent` itself, with `env` and ``FLEET_PARENT_PID`` (this process); `popen`
+    goes to subprocess.Popen."""
+    return subprocess.Popen([sys.executable, "-m", module, *args],
+                            env={**env, PARENT_ENV: str(os.getpid())}, **popen)
 
 
 def stop_children(processes: Iterable[subprocess.Popen], grace: float) -> None:

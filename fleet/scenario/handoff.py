@@ -1,11 +1,11 @@
 """The scenario as `fleet run` loaded and checked it, handed to every robot it starts.
 
 Issue 14: each robot of a run parsed the scenario's YAML again and validated all of it
-(the model, the registry, Theorem 1): for a 100-robot column ~25 ms of CPU and the yaml
-module in every one of 100 processes, on top of the launcher's own identical load. The
-launcher encodes its `ScenarioConfig` once (msgpack of the runtime dataclasses: floats
-exact, inf and NaN included), and msgspec decodes it straight back into them, checking
-every field's type, in ~1 ms: no YAML, no model, no second validation.
+(the model, the registry, Theorem 1): for a 100-robot column 32 ms of CPU, and the yaml
+module and the model in every one of 100 processes, on top of the launcher's own identical
+load. The launcher encodes its `ScenarioConfig` once (msgpack of the runtime dataclasses:
+floats exact, inf and NaN included), and msgspec decodes it straight back into them,
+checking every field's type: 2.7 ms, no YAML, no model, no second validation.
 
 The bytes travel in one sealed memfd that each robot inherits (`fleet robot --resolved-fd
 N`), so nothing is written to the run folder and nothing is left behind. Where there is

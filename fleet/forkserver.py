@@ -51,10 +51,10 @@ def available() -> bool:
             and os.environ.get(DISABLE_ENV, "1") != "0")
 
 
-def become_subreaper(on: bool = True) -> bool:
+def become_subreaper() -> bool:
     """Adopt this process's orphaned descendants (the robots the server forks)."""
     libc = ctypes.CDLL(None, use_errno=True)
-    return libc.prctl(PR_SET_CHILD_SUBREAPER, 1 if on else 0, 0, 0, 0) == 0
+    return bool(libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) == 0)
 
 
 def server_args() -> list[str]:

@@ -85,6 +85,7 @@ class Fleet:
     def start_robot(self, name: str, args: Sequence[str], pass_fds: Sequence[int],
                     watch: Callable[[], None]) -> Child:
         """A robot, forked by the fork server if there is one, else its own interpreter."""
+        watch()  # a signal: no robot more
         log_path = self.out_dir / "logs" / f"{name}.log"
         process = (self.forks.spawn(args, str(log_path), watch)
                    if self.forks is not None else None)

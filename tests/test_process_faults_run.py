@@ -28,6 +28,7 @@ from fleet_helpers import (
 )
 
 SECURE = ROOT / "configs" / "security" / "paper_secure.yaml"
+RESTART = ROOT / "configs" / "faults" / "robot2_restart.yaml"
 PAPER_CAN = ROOT / "configs" / "paper_can.yaml"
 CTRL_C_REPEATS = 5  # by hand: 20 (see the closing note of issue 15)
 
@@ -69,20 +70,25 @@ def test_a_robot_killed_during_start_up_fails_the_run_at_once(tmp_path: Path) ->
     assert not any(is_running(p) for p in pids)
 
 
-@pytest.mark.parametrize("moment", ["robots_importing", "ticking"])
+@pytest.mark.parametrize("moment", ["robots_starting", "ticking", "ticking_forkserver_up"])
 def test_a_sigkilled_launcher_leaves_no_process_behind(tmp_path: Path, moment: str) -> None:
     """No guard process stands between the launcher and its children: each asks for its
-    own death signal, and one whose parent died before it could exits instead of starting."""
+    own death signal, and one whose parent died before it could exits instead of starting.
+    With a robot restart scheduled the fork server stays up for it, and goes too."""
     out = tmp_path / moment
-    parent = start_run(PAPER, out, "--duration", "600")
+    config = RESTART if moment == "ticking_forkserver_up" else PAPER
+    parent = start_run(config, out, "--duration", "600")
     pids: list[int] = []
+    commands: dict[int, str] = {}
     try:
         def robots() -> list[int]:
             pids[:] = sorted(set(pids) | set(_descendants(parent.pid)))
-            return [p for p in pids if is_running(p)
-                    and "\x00robot\x00" in Path(f"/proc/{p}/cmdline").read_text()]
+            for p in pids:
+                if is_running(p):
+                    commands[p] = Path(f"/proc/{p}/cmdline").read_text()
+            return [p for p in pids if is_running(p) and "\x00robot\x00" in commands[p]]
         wait_until(lambda: len(robots()) == 3, 30, "the three robot processes")
-        if moment == "ticking":
+        if moment.startswith("ticking"):
             wait_for_ticks(out, 4096)
         robots()
         parent.kill()
@@ -92,6 +98,8 @@ def test_a_sigkilled_launcher_leaves_no_process_behind(tmp_path: Path, moment: s
     finally:
         kill_all([parent.pid, *pids])
     assert len(pids) >= 4  # the world and three robots
+    if moment == "ticking_forkserver_up":
+        assert any("fleet.forkserver" in c for c in commands.values()), commands
 
 
 def test_ctrl_c_at_random_moments_always_leaves_a_summary_that_agrees(tmp_path: Path) -> None:

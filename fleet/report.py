@@ -21,9 +21,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.layout_engine import TightLayoutEngine  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-from fleet.mcap.rebuild import csvs_from_mcap  # noqa: E402
+from fleet.figure_text import arrow_marker, pair_label, robot_label, use_log_labels  # noqa: E402
 from fleet.runfolder import layout  # noqa: E402
 from fleet.runfolder.layout import SETTLE_THRESHOLD  # noqa: E402
 from fleet.runfolder.metrics import finite_max  # noqa: E402
@@ -88,16 +89,6 @@ def _color(rid: int) -> str:
     return f"C{(rid - 1) % 10}"
 
 
-def _robot_label(rid: int) -> str:
-    return f"$R_{{{rid}}}$"
-
-
-def _pair_label(leader: int, follower: int) -> str:
-    # "E_{1011}" would be ambiguous once ids reach two digits.
-    sep = "," if max(leader, follower) >= 10 else ""
-    return f"$E_{{{leader}{sep}{follower}}}$"
-
-
 def _join_names(names: Sequence[str]) -> str:
     if len(names) <= 2:
         return " and ".join(names)
@@ -112,10 +103,19 @@ def _no_data(ax: Axes) -> None:
     ax.text(0.5, 0.5, "no data", transform=ax.transAxes, ha="center", va="center", color="0.5")
 
 
+def _subplots(*args: Any, **kwargs: Any) -> Any:
+    """`plt.subplots` at the resolution the figure is saved at, so that `_save` lays it
+    out there."""
+    return plt.subplots(*args, dpi=DPI, **kwargs)
+
+
 def _save(fig: plt.Figure, path: Path) -> Path:
     # Write then rename, so a viewer refreshing the folder never shows half a PNG.
     tmp = path.with_name(path.name + ".tmp")
     try:
+        # Laid out once, here, and drawn once: a figure with a layout engine (layout="tight",
+        # or after fig.tight_layout()) is drawn twice by savefig, for the same pixels.
+        TightLayoutEngine().execute(fig)
         fig.savefig(tmp, dpi=DPI, format="png")
         os.replace(tmp, path)
     finally:
@@ -125,7 +125,7 @@ def _save(fig: plt.Figure, path: Path) -> Path:
 
 
 def _fig5_trajectories(run: RunData, path: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(6.4, 6.0), layout="tight")
+    fig, ax = _subplots(figsize=(6.4, 6.0))
     traces = [run.robots[i] for i in sorted(run.robots) if len(run.robots[i].t)]
     if traces:
         xs = np.concatenate([r.x for r in traces])
@@ -139,7 +139,7 @@ def _fig5_trajectories(run: RunData, path: Path) -> Path:
             color = _color(r.id)
             head = r.id == run.head_id
             idx = _stride(len(r.t))
-            label = _robot_label(r.id) + (" (head)" if head else "")
+            label = robot_label(r.id) + (" (head)" if head else "")
             ax.plot(r.x[idx], r.y[idx], color=color, lw=1.6, label=label)
             ax.plot(r.x[0], r.y[0], "o", mfc="white", mec=color, mew=1.5, ms=7)
             ax.plot(r.x[-1], r.y[-1], "s", color=color, ms=7)
@@ -162,7 +162,7 @@ def _fig5_trajectories(run: RunData, path: Path) -> Path:
         handles += [
             Line2D([], [], ls="", marker="o", mfc="white", mec="0.3", mew=1.5, ms=7),
             Line2D([], [], ls="", marker="s", color="0.3", ms=7),
-            Line2D([], [], ls="", marker=r"$\rightarrow$", color="0.3", ms=12),
+            Line2D([], [], ls="", marker=arrow_marker(), color="0.3", ms=12),
         ]
         labels += ["start", "end", "heading"]
         ax.legend(handles, labels, loc="best", fontsize=9)
@@ -172,20 +172,20 @@ def _fig5_trajectories(run: RunData, path: Path) -> Path:
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.grid(True, alpha=0.3)
-    names = [_robot_label(i) for i in sorted(run.robots)] or ["the robots"]
+    names = [robot_label(i) for i in sorted(run.robots)] or ["the robots"]
     ax.set_title(_title(run, f"Fig. 5: Trajectories of {_join_names(names)}"))
     return _save(fig, path)
 
 
 def _fig6_formation_errors(run: RunData, path: Path) -> Path:
-    fig, (lin, log) = plt.subplots(2, 1, figsize=(7.0, 6.4), sharex=True, layout="tight")
+    fig, (lin, log) = _subplots(2, 1, figsize=(7.0, 6.4), sharex=True)
     plotted_log = False
     for fid in run.follower_ids:
         p = run.pairs[fid]
         if not len(p.t):
             continue
         idx = _stride(len(p.t))
-        label = _pair_label(p.leader, p.follower)
+        label = pair_label(p.leader, p.follower)
         lin.plot(p.t[idx], p.E[idx], color=_color(fid), lw=1.5, label=label)
         # Exact zeros cannot be drawn on a log axis; leave gaps rather than fake values.
         e_log = np.where(p.E[idx] > 0, p.E[idx], np.nan)
@@ -194,6 +194,7 @@ def _fig6_formation_errors(run: RunData, path: Path) -> Path:
             plotted_log = True
     if plotted_log:
         log.set_yscale("log")
+        use_log_labels(log.yaxis)
         log.axhline(SETTLE_THRESHOLD, color="0.5", ls=":", lw=1.0, label=f"{SETTLE_THRESHOLD} m")
         log.legend(loc="best", fontsize=9)
     else:
@@ -225,7 +226,7 @@ def _fig6_formation_errors(run: RunData, path: Path) -> Path:
 
 
 def _fig7_velocities(run: RunData, path: Path) -> Path:
-    fig, (ax_v, ax_w) = plt.subplots(2, 1, figsize=(7.0, 6.4), sharex=True, layout="tight")
+    fig, (ax_v, ax_w) = _subplots(2, 1, figsize=(7.0, 6.4), sharex=True)
     head = run.head_id
     order = [i for i in sorted(run.robots) if i != head] + ([head] if head in run.robots else [])
     for rid in order:
@@ -236,10 +237,10 @@ def _fig7_velocities(run: RunData, path: Path) -> Path:
         if rid == head:
             # The head's inputs are the reference; drawn faintly so the followers stand out.
             style = {"color": "0.55", "lw": 1.2, "ls": "--", "alpha": 0.7}
-            label = _robot_label(rid) + " (head)"
+            label = robot_label(rid) + " (head)"
         else:
             style = {"color": _color(rid), "lw": 1.5}
-            label = _robot_label(rid)
+            label = robot_label(rid)
         ax_v.plot(r.t[idx], r.v[idx], label=label, **style)
         ax_w.plot(r.t[idx], r.w[idx], label=label, **style)
     for ax in (ax_v, ax_w):
@@ -251,7 +252,7 @@ def _fig7_velocities(run: RunData, path: Path) -> Path:
     ax_v.set_ylabel("v (m/s)")
     ax_w.set_ylabel("w (rad/s)")
     ax_w.set_xlabel("t (s)")
-    followers = [_robot_label(i) for i in run.follower_ids] or ["the robots"]
+    followers = [robot_label(i) for i in run.follower_ids] or ["the robots"]
     ax_v.set_title(_title(run, f"Fig. 7: Velocities of {_join_names(followers)}"))
     return _save(fig, path)
 
@@ -259,7 +260,7 @@ def _fig7_velocities(run: RunData, path: Path) -> Path:
 def _fig8_constraint_ellipses(run: RunData, path: Path) -> Path:
     followers = run.follower_ids
     n = max(len(followers), 1)
-    fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 4.8), squeeze=False, layout="tight")
+    fig, axes = _subplots(1, n, figsize=(4.6 * n, 4.8), squeeze=False)
     phi = np.linspace(0.0, 2.0 * np.pi, 361)
     if not followers:
         _no_data(axes[0, 0])
@@ -272,7 +273,7 @@ def _fig8_constraint_ellipses(run: RunData, path: Path) -> Path:
             lim.b * np.sin(phi),
             color="k",
             lw=1.4,
-            label=rf"$v^2/{lim.a**2:.3g} + w^2/{lim.b**2:.3g} = 1$",
+            label=f"v²/{lim.a**2:.3g} + w²/{lim.b**2:.3g} = 1",
         )
         v_max, w_max = lim.a, lim.b
         r = run.robots.get(fid)
@@ -285,7 +286,7 @@ def _fig8_constraint_ellipses(run: RunData, path: Path) -> Path:
                 lw=1.0,
                 marker=".",
                 ms=2.5,
-                label="command $(v, w)$",
+                label="command (v, w)",
             )
             ax.plot(r.v[0], r.w[0], "o", mfc="white", mec=color, mew=1.5, ms=7, label="start")
             ax.plot(r.v[-1], r.w[-1], "s", color=color, ms=7, label="end")
@@ -298,7 +299,7 @@ def _fig8_constraint_ellipses(run: RunData, path: Path) -> Path:
             ax.text(
                 0.03,
                 0.03,
-                rf"max $v^2/a^2 + w^2/b^2$ = {worst:.3f} (as sent)",
+                f"max v²/a² + w²/b² = {worst:.3f} (as sent)",
                 transform=ax.transAxes,
                 fontsize=8,
                 color="crimson" if worst > 1 else "0.3",
@@ -311,9 +312,9 @@ def _fig8_constraint_ellipses(run: RunData, path: Path) -> Path:
         ax.set_xlabel("v (m/s)")
         ax.set_ylabel("w (rad/s)")
         leader = run.pairs[fid].leader
-        ax.set_title(f"{_robot_label(fid)} (follows {_robot_label(leader)})", fontsize=10)
+        ax.set_title(f"{robot_label(fid)} (follows {robot_label(leader)})", fontsize=10)
         ax.legend(loc="upper right", fontsize=8)
-    names = [_robot_label(i) for i in followers] or ["the followers"]
+    names = [robot_label(i) for i in followers] or ["the followers"]
     fig.suptitle(
         _title(
             run, "Fig. 8: Elliptic input constraints and control inputs of " + _join_names(names)
@@ -322,8 +323,13 @@ def _fig8_constraint_ellipses(run: RunData, path: Path) -> Path:
     return _save(fig, path)
 
 
-def write_figures(run_dir: Path, out_dir: Path | None = None) -> list[Path]:
-    """Draw Figs. 5-8 of a run; write them to out_dir (default run_dir/figures); return paths."""
+def write_figures(run_dir: Path, out_dir: Path | None = None,
+                  names: Sequence[str] = FIGURE_NAMES) -> list[Path]:
+    """Draw Figs. 5-8 of a run (or those of `names`, in FIGURE_NAMES order); write them to
+    out_dir (default run_dir/figures); return their paths."""
+    unknown = sorted(set(names) - set(FIGURE_NAMES))
+    if unknown:
+        raise ValueError(f"no such figure: {', '.join(unknown)}")
     run = load_run(Path(run_dir))
     out = Path(out_dir) if out_dir is not None else layout.figures_dir(run.run_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -333,13 +339,16 @@ def write_figures(run_dir: Path, out_dir: Path | None = None) -> list[Path]:
         _fig7_velocities,
         _fig8_constraint_ellipses,
     )
-    return [draw(run, out / name) for draw, name in zip(drawers, FIGURE_NAMES, strict=True)]
+    return [draw(run, out / name) for draw, name in zip(drawers, FIGURE_NAMES, strict=True)
+            if name in names]
 
 
 def report_from_mcap(mcap_path: Path | str, out_dir: Path | str | None = None
                      ) -> tuple[Path, list[Path]]:
     """`fleet report RUN.mcap`: rebuild the run folder beside the recording (default
     ``RUN.run/``) and draw its figures there. Returns (folder, figures)."""
+    from fleet.mcap.rebuild import csvs_from_mcap  # (not in a run's figures: 70 ms)
+
     mcap_path = Path(mcap_path)
     folder = Path(out_dir) if out_dir is not None else mcap_path.with_suffix(".run")
     csvs_from_mcap(mcap_path, folder)

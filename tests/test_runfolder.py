@@ -97,6 +97,24 @@ def test_a_malformed_middle_row_names_the_file_and_line(tmp_path: Path) -> None:
         read_table(path, layout.STATES_COLUMNS)
 
 
+def test_a_table_reads_as_each_field_parsed_alone(tmp_path: Path) -> None:
+    """Whole (numpy's parser) or row by row (a cut or malformed row), a table's numbers are
+    float() of its fields, in the header's order whatever the file's column order."""
+    path = tmp_path / layout.ERRORS_FILE
+    rows = ["0,1,2,1e-05,-0.0,nan,0.1", "0.01,1,2,inf,2.5E+3,0.30000000000000004,-inf"]
+    path.write_text("leader,follower,t,x_err,y_err,E,ellipse\n" + "\n".join(rows) + "\n")
+    expected = [[float(f) for f in row.split(",")] for row in rows]
+    order = ["leader", "follower", "t", "x_err", "y_err", "E", "ellipse"]
+    for cut in ("", "0.02,1,2,0.1"):  # whole, then with a cut last line (the careful reader)
+        with open(path, "a") as f:
+            f.write(cut)
+        table = read_table(path, layout.ERRORS_COLUMNS)
+        for c in layout.ERRORS_COLUMNS:
+            column = [row[order.index(c)] for row in expected]
+            assert np.array_equal(table[c], column, equal_nan=True), c
+            assert str(table[c][0]) == str(column[0])  # -0.0 stays -0.0
+
+
 def test_a_resumed_writer_continues_after_the_last_complete_tick(tmp_path: Path) -> None:
     _record(tmp_path, ticks=6)
     whole = tmp_path / "whole"

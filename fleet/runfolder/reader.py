@@ -86,9 +86,34 @@ def read_table(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray]:
     """The named numeric columns of a run's CSV, one float array each."""
     import numpy as np
 
+    fast = _whole_table(Path(path), columns)
+    if fast is not None:
+        return fast
     rows = _records(path, columns, lambda fields: [float(f) for f in fields])
     data = np.asarray(rows, dtype=float).reshape(len(rows), len(columns))
     return {c: data[:, k] for k, c in enumerate(columns)}
+
+
+def _whole_table(path: Path, columns: Sequence[str]) -> dict[str, np.ndarray] | None:
+    """`read_table` at numpy's speed (issue 14: a third of the time to load a run for its
+    figures) when every row is complete and numeric; None when one is not, or the file is
+    no table of `columns`, and the careful reader decides what that means."""
+    import numpy as np
+
+    numbered = _lines(path)
+    if len(numbered) < 2:
+        return None
+    header = [name.strip() for name in next(csv.reader([numbered[0][1]]))]
+    if not set(columns) <= set(header):
+        return None
+    try:
+        data = np.loadtxt([line for _, line in numbered[1:]], delimiter=",", dtype=float,
+                          ndmin=2, comments=None)
+    except ValueError:
+        return None
+    if data.shape != (len(numbered) - 1, len(header)):
+        return None
+    return {c: data[:, header.index(c)] for c in columns}
 
 
 def csv_lines(path: Path) -> tuple[str, list[str], str]:

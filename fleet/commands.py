@@ -11,7 +11,7 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 # Exit codes, distinct and documented in README.md ("Exit codes"): scripts tell a usage
 # mistake from a broken scenario from a failed run from an interrupted one.
@@ -25,6 +25,10 @@ from fleet.node.session import (
     world_options,
 )
 from fleet.scenario.config import ConfigError, ScenarioConfig, load_config, parse_set
+
+if TYPE_CHECKING:
+    from fleet.figure_worker import Figures
+    from fleet.launcher import RunResult
 
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
@@ -74,39 +78,41 @@ def _die_with_parent() -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from fleet.figure_worker import Figures
     from fleet.launcher import run_fleet
 
     config, overrides = _load(args, resources=True)
-    if not args.no_figures and not args.json:  # issue 14: matplotlib's import overlaps the run
-        import importlib
-        import threading
-
-        threading.Thread(target=importlib.import_module, args=("fleet.report",),
-                         name="import-report", daemon=True).start()
     from fleet.check import head_warnings
 
     for warning in head_warnings(config):  # `fleet check` fails on these; a run warns
         logging.getLogger("fleet").warning("%s", warning)
-    result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
-                       allow_infeasible=args.allow_infeasible,
-                       show_progress=not args.quiet and sys.stderr.isatty() and not args.json,
-                       router=args.router, record=args.record, force=args.force,
-                       live_port=args.live, topology=args.topology)
-    # The run and its summary are done: its exit code stands, whatever signal comes now
-    # (the launcher's handlers only record it).
-    if args.json:  # the summary alone on stdout, for scripts
-        print(json.dumps(result.summary, indent=2))
-        return result.exit_code
-    _report_run(args, result)
+    # Issue 14: a worker process imports matplotlib while the world's clock runs, and
+    # draws the figures on two cores when the run is over.
+    figures = Figures()
+    want_figures = not args.no_figures and not args.json
+    try:
+        result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
+                           allow_infeasible=args.allow_infeasible,
+                           show_progress=not args.quiet and sys.stderr.isatty() and not args.json,
+                           router=args.router, record=args.record, force=args.force,
+                           live_port=args.live, topology=args.topology,
+                           on_clock=figures.prepare if want_figures else lambda: None)
+        # The run and its summary are done: its exit code stands, whatever signal comes now
+        # (the launcher's handlers only record it).
+        if args.json:  # the summary alone on stdout, for scripts
+            print(json.dumps(result.summary, indent=2))
+            return result.exit_code
+        _report_run(args, result, figures)
+    finally:
+        figures.close()
     return result.exit_code
 
 
-def _report_run(args: argparse.Namespace, result: Any) -> None:
+def _report_run(args: argparse.Namespace, result: RunResult, prepared: Figures) -> None:
     figures: list[Path] = []
     if result.summary is not None and not args.no_figures:
-        from fleet.report import write_figures
         try:
-            figures = write_figures(result.out_dir)
+            figures = prepared.draw(result.out_dir)
             if args.animate:
                 from fleet.animate import write_animation
 
@@ -211,9 +217,12 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from fleet.report import write_figures
+    from fleet.figure_worker import Figures
 
     run_dir = Path(args.run)
+    prepared = Figures()
+    if run_dir.suffix != ".mcap" and run_dir.is_dir():
+        prepared.prepare()  # the worker draws them on two cores
     try:
         if run_dir.suffix == ".mcap":
             from fleet.report import report_from_mcap
@@ -221,10 +230,12 @@ def cmd_report(args: argparse.Namespace) -> int:
             run_dir, figures = report_from_mcap(run_dir)
             print(f"rebuilt from the recording alone: {run_dir}")
         else:
-            figures = write_figures(run_dir)
+            figures = prepared.draw(run_dir)
     except (ValueError, OSError, EOFError) as exc:  # a cut recording, a missing table
         print(f"error: {args.run}: cannot report: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    finally:
+        prepared.close()
     if args.animate:
         from fleet.animate import write_animation
 

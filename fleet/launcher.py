@@ -68,11 +68,14 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
               overrides: Mapping[str, Any], allow_infeasible: bool, show_progress: bool = True,
               extra_world_args: Sequence[str] = (), extra_robot_args: Sequence[str] = (),
               router: bool = False, record: bool = False, force: bool = False,
-              live_port: int | None = None, topology: str | None = None) -> RunResult:
+              live_port: int | None = None, topology: str | None = None,
+              on_clock: Callable[[], None] = lambda: None) -> RunResult:
     """Run one scenario as a fleet of processes; returns when every process is gone.
     `topology` (mesh, router, chain; `router` is short for "router") replaces the
-    scenario's `zenoh.topology`. Raises ConfigError (before any process starts) if
-    `out_dir` cannot be this run's, or the topology does not go with the scenario."""
+    scenario's `zenoh.topology`. `on_clock` is called once, from this thread, when the
+    world's clock starts (after the start-up, which it would slow down: e.g. the figures'
+    imports). Raises ConfigError (before any process starts) if `out_dir` cannot be this
+    run's, or the topology does not go with the scenario."""
     # First of all: from here on a Ctrl+C ends in a summary. The flag's handlers stay after
     # the run too: once the summary and its exit code are written, a late signal (while the
     # figures are drawn, or the interpreter exits) must not turn them into a -SIGINT death.
@@ -87,13 +90,14 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
     return _run(config, config_path, out_dir, stop, overrides=overrides,
                 allow_infeasible=allow_infeasible, show_progress=show_progress,
                 extra_world_args=extra_world_args, extra_robot_args=extra_robot_args,
-                topology=topology, record=record, live_port=live_port)
+                topology=topology, record=record, live_port=live_port, on_clock=on_clock)
 
 
 def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag, *,
          overrides: Mapping[str, Any], allow_infeasible: bool, show_progress: bool,
          extra_world_args: Sequence[str], extra_robot_args: Sequence[str],
-         topology: str | None, record: bool, live_port: int | None = None) -> RunResult:
+         topology: str | None, record: bool, live_port: int | None = None,
+         on_clock: Callable[[], None] = lambda: None) -> RunResult:
     from tqdm import tqdm
 
     run_id = new_run_id(config.name)
@@ -132,6 +136,8 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
 
     def on_progress(tick: int) -> None:
         nonlocal started
+        if not started:
+            on_clock()
         started = True
         bar.n = tick
         bar.refresh()

@@ -26,16 +26,9 @@ from matplotlib.lines import Line2D  # noqa: E402
 
 from fleet.figure_text import arrow_marker, pair_label, robot_label, use_log_labels  # noqa: E402
 from fleet.runfolder import layout  # noqa: E402
-from fleet.runfolder.layout import SETTLE_THRESHOLD  # noqa: E402
+from fleet.runfolder.layout import FIGURE_NAMES, SETTLE_THRESHOLD  # noqa: E402
 from fleet.runfolder.metrics import finite_max  # noqa: E402
 from fleet.runfolder.traces import RunData, load_run  # noqa: E402
-
-FIGURE_NAMES = (
-    "fig5_trajectories.png",
-    "fig6_formation_errors.png",
-    "fig7_velocities.png",
-    "fig8_constraint_ellipses.png",
-)
 
 # More points than this per line are invisible at the figure's resolution and only cost time.
 MAX_LINE_POINTS = 4000
@@ -110,8 +103,9 @@ def _subplots(*args: Any, **kwargs: Any) -> Any:
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
-    # Write then rename, so a viewer refreshing the folder never shows half a PNG.
-    tmp = path.with_name(path.name + ".tmp")
+    # Write then rename, so a viewer refreshing the folder never shows half a PNG (nor a
+    # PNG that two processes wrote at once: each has its own temporary file).
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     try:
         # Laid out once, here, and drawn once: a figure with a layout engine (layout="tight",
         # or after fig.tight_layout()) is drawn twice by savefig, for the same pixels.
@@ -327,10 +321,15 @@ def write_figures(run_dir: Path, out_dir: Path | None = None,
                   names: Sequence[str] = FIGURE_NAMES) -> list[Path]:
     """Draw Figs. 5-8 of a run (or those of `names`, in FIGURE_NAMES order); write them to
     out_dir (default run_dir/figures); return their paths."""
+    return draw_figures(load_run(Path(run_dir)), out_dir, names)
+
+
+def draw_figures(run: RunData, out_dir: Path | None = None,
+                 names: Sequence[str] = FIGURE_NAMES) -> list[Path]:
+    """`write_figures` of a run already loaded."""
     unknown = sorted(set(names) - set(FIGURE_NAMES))
     if unknown:
         raise ValueError(f"no such figure: {', '.join(unknown)}")
-    run = load_run(Path(run_dir))
     out = Path(out_dir) if out_dir is not None else layout.figures_dir(run.run_dir)
     out.mkdir(parents=True, exist_ok=True)
     drawers = (

@@ -32,6 +32,12 @@ RUN_INFO_FILE = "run.json"
 MCAP_FILE = "run.mcap"
 LOGS_DIR = "logs"
 FIGURES_DIR = "figures"
+FIGURE_NAMES = (  # in FIGURES_DIR: the paper's Figs. 5-8 (fleet.report draws them)
+    "fig5_trajectories.png",
+    "fig6_formation_errors.png",
+    "fig7_velocities.png",
+    "fig8_constraint_ellipses.png",
+)
 CSV_LINE_END = "\n"
 
 STATES_COLUMNS = ("t", "robot", "x", "y", "theta", "v", "w")

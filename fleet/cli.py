@@ -5,6 +5,7 @@ function of `fleet.commands`."""
 from __future__ import annotations
 
 import argparse
+import gc
 import signal
 import sys
 from pathlib import Path
@@ -342,6 +343,10 @@ def main(argv: list[str] | None = None) -> int:
     # down, when Python has put back the default handlers, must not turn it into -SIGINT.
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
+    # The process ends now, its files closed: leave its objects to the OS rather than to the
+    # garbage collections of the interpreter's shutdown, 0.1-0.15 s once numpy, matplotlib or
+    # Zenoh are loaded (issue 14: `fleet run` waits for the world's exit, then for its own).
+    gc.freeze()
     return code
 
 

@@ -27,6 +27,7 @@ from fleet.run_processes import (
     StopFlag,
     pump_lines,
     start_and_wait_ready,
+    wait_briefly,
 )
 from fleet.runfolder.outdir import claim, close_summary, describe_exit, read_summary
 from fleet.scenario.config import ConfigError, ScenarioConfig
@@ -192,7 +193,7 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
                 continue  # they serve until told to stop
             while child.process.poll() is None and time.monotonic() < deadline:
                 stop.check()
-                time.sleep(POLL_S)
+                wait_briefly(child.process)
     except Abort as exc:
         abort = exc
     finally:
@@ -286,5 +287,5 @@ def _follow_world(world: Child, on_progress: Callable[[int], None],
     deadline = time.monotonic() + ROBOT_EXIT_GRACE_S + STOP_GRACE_S
     while world.process.poll() is None and time.monotonic() < deadline:
         watch()
-        time.sleep(POLL_S)
+        wait_briefly(world.process)  # its stdout closes as it exits: this returns at once
     return world.process.poll()

@@ -4,6 +4,7 @@ poll); and the wait for a child's ready line. `fleet/launcher.py` runs the seque
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -109,6 +110,13 @@ class Fleet:
     def latest(self, name: str) -> Child | None:
         matching = [c for c in self.children if c.name == name]
         return matching[-1] if matching else None
+
+
+def wait_briefly(process: subprocess.Popen, seconds: float = POLL_S) -> None:
+    """Up to `seconds` for `process` to exit, returning as soon as it has: a loop polling
+    with this instead of a sleep sees an exit at once, not up to POLL_S later."""
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        process.wait(seconds)
 
 
 def pump_lines(stream: IO[bytes], into: queue.SimpleQueue) -> None:

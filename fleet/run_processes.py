@@ -151,7 +151,8 @@ class Fleet:
         return matching[-1] if matching else None
 
 
-def wait_briefly(process: subprocess.Popen, seconds: float = POLL_S) -> None:
+def wait_briefly(process: subprocess.Popen | forkserver.ForkedProcess,
+                 seconds: float = POLL_S) -> None:
     """Up to `seconds` for `process` to exit, returning as soon as it has: a loop polling
     with this instead of a sleep sees an exit at once, not up to POLL_S later."""
     with contextlib.suppress(subprocess.TimeoutExpired):

@@ -2,7 +2,6 @@
 load the scenario through the loading step, call the typed main of the layer that does the
 work, print the result."""
 
-
 from __future__ import annotations
 
 import argparse
@@ -15,15 +14,8 @@ from typing import TYPE_CHECKING, Any
 
 # Exit codes, distinct and documented in README.md ("Exit codes"): scripts tell a usage
 # mistake from a broken scenario from a failed run from an interrupted one.
-from fleet.exit_codes import (
-    EXIT_CONFIG,
-)
-from fleet.node.session import (
-    SessionOptions,
-    options_from_args,
-    robot_options,
-    world_options,
-)
+from fleet.exit_codes import EXIT_CONFIG
+from fleet.node.session import SessionOptions, options_from_args, robot_options, world_options
 from fleet.scenario.errors import ConfigError
 from fleet.scenario.runtime import ScenarioConfig
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from itertools import chain
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -13,8 +13,7 @@ from fleet.scenario.config import RobotSpec, ScenarioConfig
 from fleet.wire.contract import Reading
 from fleet.wire.wheels import rad_s_to_rev_s
 from fleet.world.backend import Applied, Sensed, WorldBackend, WorldKind, readings_of
-from sim_world.drive import DifferentialDrive, DrivenWorld
-from sim_world.driver_config import DriverConfig
+from sim_world.driven import DrivenWorld
 from sim_world.kinematics import (
     errors_from_measurements,
     formation_errors_truth,
@@ -23,7 +22,10 @@ from sim_world.kinematics import (
     saturate_to_ellipse,
     unicycle_step,
 )
-from sim_world.motor_driver import MotorDriver
+
+if TYPE_CHECKING:
+    from sim_world.drive import DifferentialDrive
+    from sim_world.motor_driver import MotorDriver
 
 
 class SimWorld(DrivenWorld, WorldBackend):
@@ -124,6 +126,10 @@ class SimWorld(DrivenWorld, WorldBackend):
 
 def _drive(robot: RobotSpec, config: ScenarioConfig) -> DifferentialDrive:
     """The two ODrive axes of one robot, as configured."""
+    from sim_world.drive import DifferentialDrive  # with CAN on only (sim_world.driven)
+    from sim_world.driver_config import DriverConfig
+    from sim_world.motor_driver import MotorDriver
+
     wheels = robot.wheels
     if wheels is None:
         raise ValueError(f"robot {robot.id}: CAN needs its wheels {{V, L, r}}")

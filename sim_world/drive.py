@@ -113,24 +113,3 @@ class DifferentialDrive:
     def max_wheel_ratio(self) -> float:
         """Largest |commanded wheel speed| / limit seen so far on either wheel."""
         return max(self.left.max_command_ratio, self.right.max_command_ratio)
-
-
-class DrivenWorld:
-    """What a world with CAN wheels does with the frames (`WorldBackend`'s CAN methods), for
-    any world that keeps one `DifferentialDrive` per robot in `drives`."""
-
-    drives: dict[int, DifferentialDrive]
-
-    def deliver_frames(self, robot: int, frames: list[can.Message], now: float
-                       ) -> list[str | None]:
-        drive = self.drives[robot]
-        return [drive.handle(frame, now) for frame in frames]
-
-    def driver_frames(self, robot: int, now: float) -> list[can.Message]:
-        return self.drives[robot].due_frames(now)
-
-    def lifecycle_frames(self, robot: int, frames: list[can.Message], now: float
-                         ) -> list[can.Message]:
-        """Start-up or shutdown frames while the clock stands: the drives answer at once."""
-        self.deliver_frames(robot, frames, now)
-        return self.drives[robot].status_frames(now)

@@ -28,7 +28,8 @@ from fleet.wire.can_codec import AXIS_STATE_CLOSED_LOOP_CONTROL
 from fleet.wire.contract import Reading
 from fleet.world.backend import WorldBackend, WorldKind
 from sim_world.backend import _drive
-from sim_world.drive import DifferentialDrive, DrivenWorld
+from sim_world.drive import DifferentialDrive
+from sim_world.driven import DrivenWorld
 from sim_world.kinematics import (
     formation_errors_truth,
     noisy_measurements,

@@ -108,3 +108,40 @@ def test_the_robots_of_a_run_map_no_yaml_but_the_world_does(tmp_path: Path) -> N
     finally:
         kill_all([parent.pid, *pids])
         parent.communicate(timeout=30)
+
+
+# The world of a run without CAN wheels: python-can and cantools (~90 ms of the world's
+# start-up, which every robot waits for) load only when the scenario has CAN on.
+WORLD_PATH = """
+import json, sys
+from fleet.cli import build_parser
+from fleet.commands import _load
+from fleet.world import shell
+from fleet.worlds import create_backend
+args = build_parser().parse_args(["world", sys.argv[1], "--run-id", "x", "--out", "o"])
+config, _ = _load(args)
+backend = create_backend(config)
+for k in range(3):
+    backend.sense_arrays(k, k * config.dt)
+    if backend.kind.can_wheels:
+        backend.actuate_arrays(None, None, config.dt)
+    else:
+        backend.actuate_arrays(*(backend.truth()[:, 0] * 0 + [0.1, 0.0][i] for i in (0, 1)),
+                               config.dt)
+print(json.dumps(sorted(sys.modules)))
+"""
+
+
+@pytest.mark.parametrize(("scenario", "can_on"), [("paper.yaml", False),
+                                                  ("paper_can.yaml", True)])
+def test_the_world_loads_python_can_only_with_can_on(scenario: str, can_on: bool) -> None:
+    result = subprocess.run([sys.executable, "-c", WORLD_PATH,
+                             str(ROOT / "configs" / scenario)],
+                            capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert result.returncode == 0, result.stderr
+    loaded = {m.split(".")[0] for m in json.loads(result.stdout.splitlines()[-1])}
+    assert "numpy" in loaded  # it did make the world
+    if can_on:  # (the check can see them)
+        assert {"can", "cantools"} <= loaded
+    else:
+        assert not loaded & {"can", "cantools"}, sorted(loaded & {"can", "cantools"})

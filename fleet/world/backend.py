@@ -14,12 +14,14 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import can
 import numpy as np
 
 from fleet.wire.contract import Reading
+
+if TYPE_CHECKING:  # frames are python-can's; a world without CAN wheels never loads it
+    import can
 
 
 @dataclass(frozen=True)

@@ -24,18 +24,20 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from fleet.node.inbox import Inbox
 from fleet.scenario.config import ScenarioConfig
 from fleet.world.answers import Answer, Answers
 from fleet.world.backend import WorldBackend
-from fleet.world.can_side import CanSide
 from fleet.world.process_faults import ProcessFaults
 from fleet.world.roster import Roster
 from fleet.world.sensing import SensorSide
 from fleet.world.summary import WorldStats
 from fleet.world.tick import TickStep
+
+if TYPE_CHECKING:  # python-can and cantools only in a run with CAN on (sim_world.driven)
+    from fleet.world.can_side import CanSide
 
 log = logging.getLogger("fleet.world")
 

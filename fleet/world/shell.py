@@ -26,7 +26,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import zenoh
 
@@ -40,7 +40,6 @@ from fleet.wire.contract import ControlMsg, MessageError, encode_control
 from fleet.wire.keys import Keys
 from fleet.world.answers import Answer, Answers
 from fleet.world.backend import WorldBackend
-from fleet.world.can_side import CanSide
 from fleet.world.events import EventLog
 from fleet.world.guard import RouterLost, RouterWatch, WorldGuard
 from fleet.world.lockstep import LockstepClock
@@ -51,6 +50,9 @@ from fleet.world.sensing import SensorSide
 from fleet.world.summary import WorldStats, build_summary, status_snapshot
 from fleet.world.tick import HeldCommands, TickStep
 from fleet.world.wiring import declare_world
+
+if TYPE_CHECKING:  # python-can and cantools only in a run with CAN on (sim_world.driven)
+    from fleet.world.can_side import CanSide
 
 log = logging.getLogger("fleet.world")
 

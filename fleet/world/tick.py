@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -18,9 +18,11 @@ from fleet.wire.contract import CanMsg, Command, CommandMsg, newest
 from fleet.wire.truth_msg import encode_truth
 from fleet.world.answers import Answer
 from fleet.world.backend import WorldBackend
-from fleet.world.can_side import CanSide
 from fleet.world.events import EventLog
 from fleet.world.truth import truth_message
+
+if TYPE_CHECKING:  # python-can and cantools only in a run with CAN on (sim_world.driven)
+    from fleet.world.can_side import CanSide
 
 PROGRESS_EVERY = 50  # ticks between progress lines to the launcher
 

@@ -9,7 +9,7 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
@@ -21,9 +21,11 @@ from fleet.scenario.config import ScenarioConfig
 from fleet.wire.keys import Keys
 from fleet.world.answers import Answers
 from fleet.world.backend import WorldBackend
-from fleet.world.can_side import CanSide
 from fleet.world.guard import WorldGuard
 from fleet.world.sensing import SensorSide
+
+if TYPE_CHECKING:  # python-can and cantools only in a run with CAN on
+    from fleet.world.can_side import CanSide
 
 
 @dataclass
@@ -48,6 +50,8 @@ def declare_world(session: zenoh.Session, stack: contextlib.ExitStack, *,
     can = None
     if backend.kind.can_wheels:
         enter(session.declare_subscriber(keys.all_can_tx(), answers.callback("can")))
+        from fleet.world.can_side import CanSide  # python-can: with CAN on only
+
         can = CanSide(config, backend, keys, counters, out_dir, resume, stack, session)
     enter(session.declare_subscriber(keys.all_stats(), inbox.samples("stats")))
     enter(session.liveliness().declare_subscriber(

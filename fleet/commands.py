@@ -23,8 +23,7 @@ from fleet.scenario.runtime import ScenarioConfig
 # robot that `fleet run` started gets its scenario already loaded, issue 14.)
 
 if TYPE_CHECKING:
-    from fleet.figure_worker import Figures
-    from fleet.launcher import RunResult
+    pass
 
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
@@ -88,78 +87,9 @@ def _die_with_parent() -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from fleet.figure_worker import Figures
-    from fleet.launcher import run_fleet
+    from fleet.run_command import run  # the launch, its warnings, figures and printout
 
-    config, overrides = _load(args, resources=True)
-    from fleet.check import head_warnings
-
-    for warning in head_warnings(config):  # `fleet check` fails on these; a run warns
-        logging.getLogger("fleet").warning("%s", warning)
-    # Issue 14: a worker process imports matplotlib while the world's clock runs, and
-    # draws the figures on two cores when the run is over.
-    figures = Figures()
-    want_figures = not args.no_figures and not args.json
-    try:
-        result = run_fleet(config, args.config, out_dir=args.out, overrides=overrides,
-                           allow_infeasible=args.allow_infeasible,
-                           show_progress=not args.quiet and sys.stderr.isatty() and not args.json,
-                           router=args.router, record=args.record, force=args.force,
-                           live_port=args.live, topology=args.topology,
-                           on_clock=figures.prepare if want_figures else lambda: None)
-        # The run and its summary are done: its exit code stands, whatever signal comes now
-        # (the launcher's handlers only record it).
-        if args.json:  # the summary alone on stdout, for scripts
-            print(json.dumps(result.summary, indent=2))
-            return result.exit_code
-        _report_run(args, result, figures)
-    finally:
-        figures.close()
-    return result.exit_code
-
-
-def _report_run(args: argparse.Namespace, result: RunResult, prepared: Figures) -> None:
-    figures: list[Path] = []
-    if result.summary is not None and not args.no_figures:
-        try:
-            figures = prepared.draw(result.out_dir)
-            if args.animate:
-                from fleet.animate import write_animation
-
-                figures.append(write_animation(result.out_dir))
-        except (ValueError, FileNotFoundError) as exc:
-            print(f"figures not drawn: {exc}", file=sys.stderr)
-    _print_result(result.out_dir, result.summary, figures)
-    for failure in result.failures:
-        print(f"error: {failure}", file=sys.stderr)
-
-
-def _print_result(out_dir: Path, summary: dict[str, Any] | None, figures: list[Path]) -> None:
-    if summary is None:
-        print(f"run folder: {out_dir} (no summary: the world did not finish)")
-        return
-    print(f"outcome: {summary['outcome']}  ticks: {summary.get('ticks_completed')}/"
-          f"{summary.get('ticks_planned')}  wall: {summary.get('wall_time_s')}")
-    if summary.get("error"):
-        print(f"error:   {summary['error']}")
-    if summary.get("data_refused"):
-        print(f"refused: {summary.get('refused')} {summary.get('invalid_messages')}")
-    print(f"{'pair':>8} {'final E':>12} {'max E>20s':>12} {'max ellipse':>12} {'settle s':>9}")
-    late = (summary.get("ticks_planned") or 0) * summary.get("dt", 0.01) > 20.0
-    for name, pair in summary.get("pairs", {}).items():
-        settle = pair["settling_time_E_below_0.05"]
-        # A run shorter than 20 s has no "after 20 s": n/a, not a misleading 0.
-        after = f"{pair['max_E_after_20s']:12.3e}" if late else f"{'n/a':>12}"
-        print(f"{name:>8} {pair['final_E']:12.3e} {after} "
-              f"{pair['max_ellipse']:12.4f} {settle if settle is not None else '-':>9}")
-    saturations = summary.get("world", {}).get("saturations", {})
-    if any(saturations.values()):
-        print(f"saturated commands (world limit): {saturations}")
-    if any(summary.get("controller_errors", {}).values()):
-        print(f"controller errors (robot commanded a stop): {summary['controller_errors']}")
-    print(f"run folder: {out_dir}")
-    if figures:
-        print(f"figures:    {figures[0].parent}/ ({', '.join(f.name for f in figures)})")
+    return run(args, _load)
 
 
 def cmd_world(args: argparse.Namespace) -> int:
@@ -252,7 +182,9 @@ def cmd_report(args: argparse.Namespace) -> int:
         figures.append(write_animation(run_dir))
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
-    _print_result(run_dir, summary, figures)
+    from fleet.run_command import print_result
+
+    print_result(run_dir, summary, figures)
     return 0
 
 

@@ -97,13 +97,32 @@ def run_fleet(config: ScenarioConfig, config_path: str, *, out_dir: Path | None,
                 topology=topology, record=record, live_port=live_port, on_clock=on_clock)
 
 
+class _NoBar:
+    """The progress bar of a run that shows none (not a terminal, --quiet, --json)."""
+
+    n = 0
+
+    def refresh(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _progress_bar(config: ScenarioConfig, show: bool) -> Any:
+    if not show:  # tqdm is ~20 ms of the launcher's start, before any child is started
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=config.n_ticks, unit="tick", desc=config.name, file=sys.stderr,
+                dynamic_ncols=True)
+
+
 def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag, *,
          overrides: Mapping[str, Any], allow_infeasible: bool, show_progress: bool,
          extra_world_args: Sequence[str], extra_robot_args: Sequence[str],
          topology: str | None, record: bool, live_port: int | None = None,
          on_clock: Callable[[], None] = lambda: None) -> RunResult:
-    from tqdm import tqdm
-
     run_id = new_run_id(config.name)
     endpoint = config.zenoh.world_endpoint or f"tcp/127.0.0.1:{free_loopback_port()}"
     common = _common_args(config_path, overrides, allow_infeasible, run_id)
@@ -156,8 +175,7 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
         bar.n = tick
         bar.refresh()
 
-    bar = tqdm(total=config.n_ticks, unit="tick", desc=config.name, disable=not show_progress,
-               file=sys.stderr, dynamic_ncols=True)
+    bar = _progress_bar(config, show_progress)
     recorder: Child | None = None
     try:
         stop.check()

@@ -202,3 +202,17 @@ def test_realtime_clock_runs_and_counts(tmp_path: Path) -> None:
     first = [float(r["E"]) for r in rows[:2]]
     final = [float(r["E"]) for r in rows[-2:]]
     assert all(f < i for f, i in zip(final, first))  # the column is forming
+
+
+def test_a_run_warns_of_a_head_that_leaves_its_ellipse(tmp_path: Path) -> None:
+    """`fleet check` fails on it; `fleet run` runs and warns (the warning is computed while
+    the processes start, issue 14), and keeps its exit code."""
+    raw = yaml.safe_load(PAPER.read_text())
+    raw["robots"][0]["a"] = 0.5  # the paper's head runs at up to ~1 m/s
+    cfg = tmp_path / "fast_head.yaml"
+    cfg.write_text(yaml.safe_dump(raw))
+    result = run_fleet("run", str(cfg), "--out", str(tmp_path / "run"), "--duration", "0.5",
+                       "--allow-infeasible", "--quiet", "--no-figures")
+    assert result.returncode == 0, result.stderr
+    assert "robot 1 (the head) leaves its ellipse (3)" in result.stderr
+    assert result.stderr.count("leaves its ellipse") == 1

@@ -36,7 +36,8 @@ from typing import Any
 
 import msgpack
 
-from bench.procs import die_with_parent, free_loopback_port, start, stop
+from bench.procs import die_with_parent, start, stop
+from fleet.node.session import free_listen_port
 
 STARTUP_TIMEOUT_S = 60.0
 STALL_TIMEOUT_S = 10.0  # no tick completed for this long: the run is aborted
@@ -315,7 +316,7 @@ def run_floor(n: int, ticks: int, warmup: int = 20, timeout: float = 120.0,
               queued: bool = False, one_put: bool = False) -> dict[str, Any]:
     """Start the floor's world and N robots as processes, run it, stop them all."""
     prefix = f"bench/floor-{secrets.token_hex(4)}"
-    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_listen_port()}"  # as fleet run: robots connect early
     sizes = message_sizes()
     common = ["-m", "bench.floor", "--prefix", prefix, "--n", str(n), "--endpoint", endpoint,
               *(["--queued"] if queued else []), *(["--one-put"] if one_put else [])]

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from fleet.faults import ProcessSchedule
-from fleet.node.session import free_listen_port, free_loopback_port
+from fleet.node.session import free_listen_port
 from fleet.run_processes import (
     POLL_S,
     STOP_GRACE_S,
@@ -124,7 +124,10 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
          topology: str | None, record: bool, live_port: int | None = None,
          on_clock: Callable[[], None] = lambda: None) -> RunResult:
     run_id = new_run_id(config.name)
-    endpoint = config.zenoh.world_endpoint or f"tcp/127.0.0.1:{free_loopback_port()}"
+    # Below the ephemeral range (free_listen_port): forked robots start at once and connect
+    # again and again until the world listens, and an outgoing connection's source port
+    # once took the world's port before it could bind it (seen in CI).
+    endpoint = config.zenoh.world_endpoint or f"tcp/127.0.0.1:{free_listen_port()}"
     common = _common_args(config_path, overrides, allow_infeasible, run_id)
     fleet = Fleet(out_dir)
     net = plan_network(config, resolve_topology(config.zenoh, len(config.robots), topology),

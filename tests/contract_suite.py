@@ -185,6 +185,18 @@ class WorldContract:
         control = decode_control(keys.control(), robots.controls.get(timeout=10))
         assert control.kind == "end"
 
+    @staticmethod
+    def _end_and_summary(robots, process, out, keys, session) -> dict:
+        """After the world's `end`: every robot reports, the world exits 0 with a completed
+        summary, which is returned."""
+        robots.controls.get(timeout=10)
+        for robot in (1, 2, 3):
+            session.put(keys.stats(robot), encode_stats(robot, {}, ""))
+        assert process.wait(timeout=30) == 0
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["outcome"] == "completed"
+        return summary
+
     def test_a_silent_robot_holds_its_tick_for_the_timeout_then_the_run_goes_on(
             self, world) -> None:
         """Ticks that end at once (in the callback that completes them, issue 14) do not
@@ -201,12 +213,7 @@ class WorldContract:
             for robot in (1, 2, 3):
                 if not (robot == 3 and tick == silent_tick):
                     robots.answer(robot, tick)
-        robots.controls.get(timeout=10)
-        for robot in (1, 2, 3):
-            session.put(keys.stats(robot), encode_stats(robot, {}, ""))
-        assert process.wait(timeout=30) == 0
-        summary = json.loads((out / "summary.json").read_text())
-        assert summary["outcome"] == "completed"
+        summary = self._end_and_summary(robots, process, out, keys, session)
         assert summary["ticks_completed"] == self.ticks
         assert summary["world"]["tick_timeouts"] == {"3": 1}
 
@@ -226,12 +233,7 @@ class WorldContract:
                 status = [json.loads(r.ok.payload.to_bytes())
                           for r in session.get(keys.status(), timeout=2.0) if r.ok]
                 assert status and status[0]["robots"]["2"]["links"]["cmd/2"]["invalid"] == 2
-        robots.controls.get(timeout=10)
-        for robot in (1, 2, 3):
-            session.put(keys.stats(robot), encode_stats(robot, {}, ""))
-        assert process.wait(timeout=30) == 0
-        summary = json.loads((out / "summary.json").read_text())
-        assert summary["outcome"] == "completed"
+        summary = self._end_and_summary(robots, process, out, keys, session)
         assert summary["links"]["cmd/2"]["invalid"] == 2
         assert summary["ticks_completed"] == self.ticks
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -9,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -80,6 +82,21 @@ def start_run(config: Path, out: Path, *args: str) -> subprocess.Popen:
     return subprocess.Popen(fleet_cmd("run", str(config), "--out", str(out), "--quiet",
                                       "--no-figures", *args),
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@contextlib.contextmanager
+def ticking_run(config: Path, out: Path, *args: str) -> Iterator[list[int]]:
+    """A `fleet run` that records ticks; yields its children's pids (their cmdlines are
+    in /proc); every process is killed on the way out."""
+    parent = start_run(config, out, "--duration", "600", *args)
+    pids: list[int] = []
+    try:
+        wait_for_ticks(out, 4096)
+        pids = [p for p in children_of(parent.pid) if is_running(p)]
+        yield pids
+    finally:
+        kill_all([parent.pid, *pids])
+        parent.communicate(timeout=30)
 
 
 def wait_for_ticks(out: Path, min_bytes: int, timeout: float = 60.0) -> None:

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from fleet_helpers import PAPER, ROOT, children_of, is_running, kill_all, start_run, wait_for_ticks
+from fleet_helpers import PAPER, ROOT, ticking_run
 
 from fleet.preflight import load_scenario
 from fleet.scenario.handoff import handoff_fd
@@ -92,12 +92,7 @@ def test_the_robots_of_a_run_map_no_yaml_but_the_world_does(tmp_path: Path) -> N
 
     if not yaml.__with_libyaml__:
         pytest.skip("PyYAML without its C extension: nothing to see in /proc/PID/maps")
-    out = tmp_path / "run"
-    parent = start_run(PAPER, out, "--duration", "600")
-    pids: list[int] = []
-    try:
-        wait_for_ticks(out, 4096)
-        pids = [p for p in children_of(parent.pid) if is_running(p)]
+    with ticking_run(PAPER, tmp_path / "run") as pids:
         cmdlines = {p: Path(f"/proc/{p}/cmdline").read_text().split("\x00") for p in pids}
         robots = [p for p, argv in cmdlines.items() if "robot" in argv]
         world = [p for p, argv in cmdlines.items() if "world" in argv]
@@ -105,9 +100,6 @@ def test_the_robots_of_a_run_map_no_yaml_but_the_world_does(tmp_path: Path) -> N
         assert _maps_libyaml(world[0])  # (the check can see yaml)
         assert not any(_maps_libyaml(p) for p in robots)
         assert all("--resolved-fd" in cmdlines[p] for p in robots)
-    finally:
-        kill_all([parent.pid, *pids])
-        parent.communicate(timeout=30)
 
 
 # The world of a run without CAN wheels: python-can and cantools (~90 ms of the world's

@@ -9,16 +9,7 @@ import os
 import subprocess
 from pathlib import Path
 
-from fleet_helpers import (
-    PAPER,
-    ROOT,
-    children_of,
-    fleet_cmd,
-    is_running,
-    kill_all,
-    start_run,
-    wait_for_ticks,
-)
+from fleet_helpers import PAPER, ROOT, fleet_cmd, ticking_run
 
 TABLES = ("states.csv", "errors.csv", "commands.csv")
 
@@ -49,11 +40,7 @@ def test_a_run_is_the_same_with_and_without_the_fork_server(tmp_path: Path) -> N
 def test_forked_robots_are_the_launchers_children_with_their_own_command_lines(
         tmp_path: Path) -> None:
     out = tmp_path / "run"
-    parent = start_run(PAPER, out, "--duration", "600")
-    pids: list[int] = []
-    try:
-        wait_for_ticks(out, 4096)
-        pids = [p for p in children_of(parent.pid) if is_running(p)]
+    with ticking_run(PAPER, out) as pids:
         argv = {p: Path(f"/proc/{p}/cmdline").read_text().rstrip("\x00").split("\x00")
                 for p in pids}
         robots = {int(a[a.index("--id") + 1]): p for p, a in argv.items() if "robot" in a}
@@ -64,6 +51,3 @@ def test_forked_robots_are_the_launchers_children_with_their_own_command_lines(
             assert os.readlink(f"/proc/{pid}/fd/2") == str(out / "logs" / f"robot-{robot}.log")
         # With no robot restart scheduled the server is gone once the robots are started.
         assert not any("fleet.forkserver" in a for args in argv.values() for a in args)
-    finally:
-        kill_all([parent.pid, *pids])
-        parent.communicate(timeout=30)

@@ -134,14 +134,21 @@ def _is_worker(pid: int) -> bool:
 def test_fleet_run_draws_the_four_figures_with_a_worker(tmp_path: Path,
                                                         kill_worker: bool) -> None:
     out = tmp_path / "run"
+    # 2000 ticks (~2 s in lockstep): the worker waits for its job while they run, so that
+    # it is killed before it draws (200 ticks once ended before the test saw it twice).
     run = subprocess.Popen(fleet_cmd("run", str(PAPER), "--out", str(out), "--quiet",
-                                     "--duration", "2"),
+                                     "--duration", "20"),
                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    workers: list[int] = []
+
+    def started() -> bool:
+        workers[:] = [p for p in children_of(run.pid) if _is_worker(p)]
+        return bool(workers)
+
     try:
         # `fleet run` starts the worker itself, as its own child, while the run goes on.
-        wait_until(lambda: any(_is_worker(p) for p in children_of(run.pid)), 30.0,
-                   "fleet run to start its figure worker")
-        [worker] = [p for p in children_of(run.pid) if _is_worker(p)]
+        wait_until(started, 30.0, "fleet run to start its figure worker")
+        [worker] = workers
         if kill_worker:
             os.kill(worker, signal.SIGKILL)
         stdout, stderr = run.communicate(timeout=120)

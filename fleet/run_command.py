@@ -25,9 +25,10 @@ class Loader(Protocol):
 
 
 def _head_warnings_in_background(config: ScenarioConfig) -> Callable[[], None]:
-    """Computes `fleet.check.head_warnings` in a thread; the function returned logs them,
-    once, when they are ready (bounded wait)."""
+    """Computes `fleet.check.head_warnings` in a thread; the function returned (called from
+    the launcher's thread only) logs them, once, when they are ready (bounded wait)."""
     found: list[str] = []
+    logged = False
 
     def compute() -> None:
         from fleet.check import head_warnings
@@ -39,11 +40,11 @@ def _head_warnings_in_background(config: ScenarioConfig) -> Callable[[], None]:
 
     thread = threading.Thread(target=compute, name="head-warnings", daemon=True)
     thread.start()
-    logged = threading.Event()
 
     def log() -> None:
-        if not logged.is_set():
-            logged.set()
+        nonlocal logged
+        if not logged:
+            logged = True
             thread.join(timeout=30.0)
             for warning in found:
                 logging.getLogger("fleet").warning("%s", warning)

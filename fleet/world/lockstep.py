@@ -111,8 +111,6 @@ class LockstepClock:
                 return False
             if node.answers.tick != k:  # the callback ended it and opened the next
                 return True
-            if self.failure is not None:
-                raise self.failure
             self.main_owns = True
             if not in_time:
                 missing = node.answers.missing()

@@ -74,6 +74,11 @@ class RobotLogic:
         self.lockstep = LockstepQueue(self.is_head)
         self.reading: Reading | None = None  # newest reading so far
         self.leader_cmd: Command | None = None  # newest leader velocity so far
+        # Lockstep: the newest leader velocity after each lead tick heard. A tick is answered
+        # with what the leads up to it said, even once a later lead is in (the world opens
+        # the head's next tick early, `fleet.world.lockstep`).
+        self.leader_by_tick: dict[int, Command | None] = {}
+        self.leader_before: Command | None = None  # what the last answer used
         self.last_tick = -1
         self.last_t = 0.0
         self.last_error = ""
@@ -100,7 +105,7 @@ class RobotLogic:
         if reading is None or t - reading.t > self.safety.max_reading_age + 1e-9:
             self.halted = True
             return 0.0, 0.0  # no fresh sight of the leader: stop rather than guess
-        leader = self.leader_cmd
+        leader = self._leader_for(tick)
         if leader is None or t - leader.t > self.safety.max_leader_age + 1e-9:
             leader_v, leader_w, leader_t = 0.0, 0.0, None  # stale: assume the leader stopped
         else:
@@ -114,6 +119,18 @@ class RobotLogic:
         if self.controller.errors != errors:
             self.last_error = f"tick {tick}: {self.controller.last_error}"
         return v, w
+
+    def _leader_for(self, tick: int) -> Command | None:
+        """The leader velocity tick `tick` is answered with: in lockstep, the newest after the
+        leads up to that tick (their snapshots then go: ticks are answered in order)."""
+        upto = [k for k in self.leader_by_tick if k <= tick]
+        if upto:
+            self.leader_before = self.leader_by_tick[max(upto)]
+            for k in upto:
+                del self.leader_by_tick[k]
+        elif not self.leader_by_tick:  # no lead past the last answer: the newest is ours
+            self.leader_before = self.leader_cmd
+        return self.leader_before
 
     def _answer(self, tick: int, t: float) -> None:
         v, w = self.command_at(tick, t)
@@ -210,7 +227,7 @@ class RobotLogic:
             items, tick, t = self._leader_items(key, payload)
             if items is None:
                 return  # the leader's own stop, or its drives' lifecycle: not a velocity
-            self.guard.check(key, tick, t, items, self.leader_cmd)
+            self.guard.check(key, tick, t, items, self.leader_cmd, lead=True)
         except MessageError as exc:
             self.counters.add(link, "invalid")
             self.last_error = str(exc)
@@ -222,6 +239,7 @@ class RobotLogic:
         if fresh is not None and (self.leader_cmd is None or fresh.t >= self.leader_cmd.t):
             self.leader_cmd = fresh
         if self.config.clock == "lockstep":
+            self.leader_by_tick[tick] = self.leader_cmd
             self.lockstep.add_lead(tick)
             self._try_lockstep()
 

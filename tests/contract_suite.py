@@ -23,6 +23,7 @@ from fleet.node.session import SessionOptions, free_loopback_port, make_config
 from fleet.wire.contract import (
     Command,
     CommandMsg,
+    SensorMsg,
     decode_control,
     decode_sensor,
     encode_command,
@@ -159,12 +160,13 @@ class WorldContract:
         robots, process, out, keys, _ = world
         robots.join(1, 2, 3)
         seen: dict[int, list[int]] = {1: [], 2: [], 3: []}
+        early: dict[int, SensorMsg] = {}  # the head's next tick, opened before the others'
         for tick in range(self.ticks):
-            got = {}
-            for _ in range(N_ROBOTS):
+            got: dict[int, SensorMsg] = early
+            early = {}
+            while len(got) < N_ROBOTS:
                 robot, payload, _ = robots.next_reading()
-                msg = decode_sensor(keys.sensor(robot), payload)
-                got[robot] = msg
+                got[robot] = decode_sensor(keys.sensor(robot), payload)
             assert {m.tick for m in got.values()} == {tick}
             assert all(m.t == pytest.approx(tick * DT) for m in got.values())
             assert got[1].readings == () and not got[1].lead_expected
@@ -175,7 +177,16 @@ class WorldContract:
             for robot in (1, 2):
                 robots.answer(robot, tick)
             if tick == 5:
-                # Lockstep: without robot 3's answer, tick 6 must not come.
+                # Lockstep: without robot 3's answer, tick 6 opens for no follower. It may
+                # open for the head, which answered tick 5: its message carries no reading.
+                try:
+                    robot, payload, _ = robots.next_reading(timeout=0.3)
+                except queue.Empty:
+                    pass
+                else:
+                    msg = decode_sensor(keys.sensor(robot), payload)
+                    assert (robot, msg.tick, msg.readings) == (1, 6, ())
+                    early[robot] = msg
                 with pytest.raises(queue.Empty):
                     robots.next_reading(timeout=0.3)
             robots.answer(3, tick)

@@ -112,6 +112,10 @@ def test_distributed_lockstep_matches_a_single_process_computation(paper_run) ->
     # (fleet.world.lockstep); the same numbers as a main-thread step, off the hand-off.
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ticks_ended_in_callback"] == summary["ticks_completed"] - 1
+    # ... and the head's tick opened as soon as it answered the one before, one hop off the
+    # column's path: the numbers above are the same. (A tick whose barrier the head's
+    # answer completes, on a loaded machine, opens for all at once: not every tick.)
+    assert summary["ticks_opened_ahead_for_head"] > summary["ticks_completed"] // 2
 
 
 def test_same_seed_with_noise_gives_identical_errors(tmp_path: Path) -> None:

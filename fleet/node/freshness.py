@@ -33,11 +33,14 @@ def reorder_window(config: ScenarioConfig) -> int:
     return math.ceil((worst + margin) / config.dt - 1e-9)
 
 
-def ahead_bound(config: ScenarioConfig) -> int:
+def ahead_bound(config: ScenarioConfig, lead: bool = False) -> int:
     """Ticks a message may be ahead of the receiver's clock. In lockstep a tick opens only
-    once every robot answered the previous one, so one tick is the exact bound."""
+    once every robot answered the previous one, so one tick is the exact bound; but the
+    head's next tick opens as soon as the head answered (`fleet.world.lockstep`), so the
+    head's follower can hear its leader's `lead` of tick k + 2 before its own reading of
+    k + 1: two ticks for a leader's velocity."""
     if config.clock == "lockstep":
-        return 1
+        return 2 if lead else 1
     return math.ceil(REALTIME_S / config.dt)
 
 
@@ -77,13 +80,16 @@ class ReceiveGuard:
 
     def __init__(self, config: ScenarioConfig, logger: logging.Logger) -> None:
         self.fresh = Freshness.for_run(config)
+        self.lead_fresh = Freshness.for_run(config, ahead_bound(config, lead=True))
         self.log = RateLimitedLog(logger)
 
     def check(self, key: str, tick: int, t: float, items: tuple[Any, ...], held: Any,
-              advance: bool = False) -> None:
+              advance: bool = False, lead: bool = False) -> None:
         """Raise `MessageError` if the message breaks a freshness rule; else, if it comes
-        from the clock source (`advance`), move the clock to its tick."""
-        rule = self.fresh.rule(tick, t, items, -1 if held is None else held.tick)
+        from the clock source (`advance`), move the clock to its tick. `lead`: a leader's
+        velocity, under its own bound ahead of the clock (`ahead_bound`)."""
+        fresh = self.lead_fresh if lead else self.fresh
+        rule = fresh.rule(tick, t, items, -1 if held is None else held.tick, self.fresh.clock)
         if rule is not None:
             raise MessageError(key, "tick/t", rule)
         if advance:

@@ -51,16 +51,25 @@ class Answers:
         # The lockstep clock's (fleet.world.lockstep): called under `lock` when the open
         # tick's barrier completes; None: the main thread is woken instead.
         self.on_complete: Callable[[], None] | None = None
+        # ... and with the robot whose answer to the open tick came in, when that answer
+        # did not complete the barrier.
+        self.on_answer: Callable[[int], None] | None = None
+        # Lockstep: the robot whose next tick the clock opened before the others' (the
+        # head), that tick, and the robot's answer to it, held until the tick opens.
+        self.ahead: dict[int, int] = {}
+        self.early: dict[int, Answer] = {}
 
     def callback(self, kind: str) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
             with self.lock:
-                self.handle(kind, str(sample.key_expr), sample.payload.to_bytes())
+                robot = self.handle(kind, str(sample.key_expr), sample.payload.to_bytes())
                 if self.pending is not None and self.pending.keys() >= self.active:
                     if self.on_complete is not None:
                         self.on_complete()
                     else:
                         self.inbox.put("barrier")
+                elif robot is not None and self.on_answer is not None:
+                    self.on_answer(robot)
         return on_sample
 
     def complete(self) -> bool:
@@ -72,9 +81,13 @@ class Answers:
             return sorted(self.active - (self.pending or {}).keys())
 
     def open(self, k: int) -> None:
+        """Tick k opens, with the answers to it that came while it was open for one robot
+        only (`ahead`)."""
         with self.lock:
             self.tick = k
-            self.pending = {}
+            self.pending = {r: a for r, a in self.early.items() if a.tick == k}
+            self.early.clear()
+            self.ahead = {r: tick for r, tick in self.ahead.items() if tick > k}
 
     def close(self) -> dict[int, Answer]:
         """The answers of the tick; what arrives from now on is late."""
@@ -87,8 +100,9 @@ class Answers:
             frames, self.frames_in = self.frames_in, {}
             return dict(sorted(frames.items()))  # robot order: arrival order is not the run's
 
-    def handle(self, kind: str, key: str, payload: bytes) -> None:
-        """A robot's answer to a tick: (v, w) commands, or CAN frames for its drivers."""
+    def handle(self, kind: str, key: str, payload: bytes) -> int | None:
+        """A robot's answer to a tick: (v, w) commands, or CAN frames for its drivers.
+        Returns the robot if its answer to the open tick was taken (None otherwise)."""
         robot = 0  # a key without a robot id is counted on link cmd/0
         link_of = can_tx_link if kind == "can" else command_link
         try:
@@ -97,7 +111,7 @@ class Answers:
                 raise MessageError(key, "key", f"robot {robot} is not in this run")
             msg: Answer = (decode_can if kind == "can" else decode_command)(key, payload)
             rule = None if self.guard is None else self.guard.answer_rule(
-                msg, self.tick, self.held_tick(robot))
+                msg, self.ahead.get(robot, self.tick), self.held_tick(robot))
             if rule is not None:  # issue 15: tick and t against the world's clock
                 raise MessageError(key, "tick/t", rule)
         except MessageError as exc:
@@ -107,12 +121,12 @@ class Answers:
                 log.warning("dropped invalid command: %s", exc)
             else:
                 self.guard.refused(f"invalid command {link_of(robot)}", exc)
-            return
+            return None
         link = link_of(robot)
         if isinstance(msg, CanMsg) and msg.lifecycle:
             # Outside the tick clock: the main thread serves it, even while no tick is open.
             self.inbox.put("lifecycle", key, payload)
-            return
+            return None
         msg = self._through_link(link, msg)
         self.counters.add(link, "received",
                           len(msg.frames if isinstance(msg, CanMsg) else msg.commands))
@@ -120,14 +134,18 @@ class Answers:
         if isinstance(msg, CanMsg) and msg.tick <= self.tick and self.running:
             # A bus has no ticks: every frame reaches the drivers, even a late one.
             self.frames_in.setdefault(robot, []).append(msg)
-        if self.pending is None or msg.tick < self.tick:
+        if msg.tick > self.tick and self.ahead.get(robot) == msg.tick:
+            self.early[robot] = msg  # its tick opened for this robot alone, so far
+        elif self.pending is None or msg.tick < self.tick:
             self.counters.add(link, "late")
             self.stats.bump(self.stats.late_commands, robot)
         elif msg.tick == self.tick or self.realtime:
             self.pending[robot] = msg
+            return robot
         else:
             self.counters.add(link, "invalid")
             self.stats.last_error[robot] = f"{key}: answer to future tick {msg.tick}"
+        return None
 
     def _through_link(self, link: str, msg: Answer) -> Answer:
         """The message with its data as delivered through the link's faults; a robot's own

@@ -12,6 +12,12 @@ wait for), a CAN world (its drivers' lifecycle is served by the main thread), a 
 that says it must be stepped from one thread (`WorldKind.any_thread`), the last tick, a
 timeout, or a barrier that completed because a robot died (the main thread hears that).
 
+The head's tick opens early. The head reads no sensor, so once it has answered tick k the
+callback opens tick k + 1 for it alone, and `Answers` holds its answer until k + 1 opens
+for all: the head's lead of k + 1 is at its follower by then, one hop fewer in series per
+tick (N + 1 hops become N). Its followers answer each tick with the leads up to that tick
+(`robots.logic`), so the run is the same, number for number.
+
 Everything the two threads share is under the world's lock (reentrant): the answers, the
 roster, the held commands, the backend, the sensor side's seeded fault streams, the run
 folder, and the main thread's handling of its inbox. Each step is the same calls in the
@@ -73,6 +79,9 @@ class LockstepClock:
         self.opened_at = 0.0  # monotonic time the open tick's readings went out
         self.in_callback = node.can is None and node.backend.kind.any_thread
         self.ended_in_callback = 0  # ticks the callback ended
+        self.head = node.config.robots[0].id
+        self.head_sent = -1  # the last tick whose head message went out ahead of the others'
+        self.head_ahead = 0  # ticks opened for the head ahead of the others
         self.failure: Exception | None = None  # raised in the callback, re-raised in main
 
     # --- the main thread -------------------------------------------------------------------
@@ -81,14 +90,14 @@ class LockstepClock:
         node = self.node
         if node.first_tick >= node.config.n_ticks:
             return
-        node.answers.on_complete = self._completed
+        node.answers.on_complete, node.answers.on_answer = self._completed, self._answered
         try:
             self._begin(node.first_tick)
             while self._next():
                 pass
         finally:
             with node.lock:
-                node.answers.on_complete = None
+                node.answers.on_complete = node.answers.on_answer = None
 
     def _next(self) -> bool:
         """Wait for the open tick's end; end it here if it is the main thread's. False once
@@ -138,9 +147,36 @@ class LockstepClock:
         node = self.node
         self.main_owns = False
         self.opened_at = time.monotonic()
-        self.sensors.publish(node.backend.sense_arrays(k, t), k, t, node.roster.active)
+        self.sensors.publish(node.backend.sense_arrays(k, t), k, t, node.roster.active,
+                             head=self.head_sent != k)
+        if self.head in (node.answers.pending or ()):
+            self._open_head_ahead()  # its answer came while tick k was open for it alone
 
     # --- Zenoh's callback thread, under the lock -------------------------------------------
+
+    def _answered(self, robot: int) -> None:
+        """A robot answered the open tick, and others have yet to."""
+        if robot == self.head:
+            self._open_head_ahead()
+
+    def _open_head_ahead(self) -> None:
+        """The head answered open tick k: open tick k + 1 for it now. Its message carries
+        only the tick (the head reads no sensor), and its command is the trajectory's at
+        t_{k+1}, so the run is the same, number for number; but the head's lead of k + 1 is
+        then at its follower when tick k + 1 opens, which takes one hop off the column's
+        serial path. Only where the callback could end tick k itself: no process fault
+        falling on k + 1 (a kill of the head included), no CAN, not past the last tick."""
+        node = self.node
+        k = node.answers.tick
+        t_next = (k + 1) * node.config.dt
+        if (self.in_callback and not self.main_owns and not self.finished
+                and node.answers.running and k + 1 < node.config.n_ticks
+                and self.head_sent <= k and self.head in node.roster.active
+                and node.faults.quiet_at(t_next)
+                and not node.faults.schedule.robot_down(self.head, t_next)):
+            node.answers.ahead[self.head] = self.head_sent = k + 1
+            self.sensors.publish_head(k + 1, t_next)
+            self.head_ahead += 1
 
     def _completed(self) -> None:
         """The open tick's barrier is complete (the last answer just came in)."""

@@ -30,6 +30,7 @@ class SensorSide:
         self.faults: dict[int, SensorFaults | None] = {
             r: build_sensor(plan, r, config.seed) for r in robot_ids[1:]}
         self.links: dict[int, OutLink] = {}
+        self.head = robot_ids[0]
         self.matched_at_start: set[int] = set()
         for robot in robot_ids:
             pub = stack.enter_context(session.declare_publisher(keys.sensor(robot),
@@ -42,15 +43,18 @@ class SensorSide:
             self.links[robot] = OutLink(name, pub, counters,
                                         build_link(plan, name, config.seed))
 
-    def publish(self, sensed: Sensed, k: int, t: float, active: Collection[int]) -> None:
-        """One message per robot (the head's carries no reading), made from the rows of
-        the arrays. Faults run on the tick clock t: simulated time in lockstep, and in
-        realtime the ticks follow the wall clock."""
+    def publish(self, sensed: Sensed, k: int, t: float, active: Collection[int],
+                head: bool = True) -> None:
+        """One message per robot (the head's carries no reading; `head` False: it went out
+        already, `publish_head`), made from the rows of the arrays. Faults run on the tick
+        clock t: simulated time in lockstep, and in realtime the ticks follow the wall
+        clock."""
         # Two envelopes per tick, by whether the robot's leader is in the barrier.
         envelope = {expected: self._envelope(k, t, expected) for expected in (False, True)}
         links = iter(self.links.items())
-        head, head_out = next(links)
-        head_out.send(None, t, envelope[head - 1 in active])
+        next(links)
+        if head:
+            self.publish_head(k, t)
         present = None if sensed.present is None else sensed.present.tolist()
         for n, ((robot, out), l_ij, psi, beta) in enumerate(zip(
                 links, sensed.l.tolist(), sensed.psi.tolist(), sensed.beta.tolist())):
@@ -64,6 +68,11 @@ class SensorSide:
                     if got is not None:
                         reading = Reading(k, t, max(0.0, got[0]), got[1], got[2])
             out.send(reading, t, envelope[robot - 1 in active])
+
+    def publish_head(self, k: int, t: float) -> None:
+        """The head's message of tick k: its tick and time only (it reads no sensor, and has
+        no leader to expect), so it may go out before the world has stepped to tick k."""
+        self.links[self.head].send(None, t, self._envelope(k, t, False))
 
     @staticmethod
     def _envelope(k: int, t: float, lead_expected: bool

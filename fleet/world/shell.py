@@ -247,9 +247,11 @@ class WorldNode:
                 controller_errors=self.reports.controller_errors,
                 sensor_faults=sensors.faults, backend=self.backend)
             summary["robots_rejoined"] = self.roster.rejoined
-            # Issue 14: how many lockstep ticks ended in the callback that completed them.
-            summary["ticks_ended_in_callback"] = (0 if self.lockstep is None
-                                                  else self.lockstep.ended_in_callback)
+            # Issue 14: how many lockstep ticks ended in the callback that completed them,
+            # and how many opened for the head before the others.
+            clock = self.lockstep
+            summary["ticks_ended_in_callback"] = 0 if clock is None else clock.ended_in_callback
+            summary["ticks_opened_ahead_for_head"] = 0 if clock is None else clock.head_ahead
             summary.update(self.guard.summary(summary["links"]))  # issue 15: data_refused, ...
             self.recorder.write_summary(summary)
             return summary

@@ -18,6 +18,11 @@ command once, on ``robot/<j>/cmd``, and the world and its follower both subscrib
 fleet's pattern since issue 14); without it, the older pattern of two puts (``lead`` first,
 then ``cmd``).
 
+``--head-ahead`` opens the head's tick k + 1 as soon as the head's command of tick k is in
+(its message carries no reading), and counts its answer to k + 1 when k + 1 opens for all:
+the fleet's lockstep pattern since issue 14 (`fleet.world.lockstep`), one hop fewer in
+series per tick.
+
 ``python -m bench.floor world|robot ...`` are the processes; `run_floor` starts them.
 """
 
@@ -108,11 +113,15 @@ def _zenoh_config(listen: str | None, connect: str | None) -> Any:
 Handler = Any  # Callable[[bytes], None]
 
 
-def _callback(handler: Handler, inbox: queue.SimpleQueue | None) -> Any:
-    """A Zenoh callback that runs `handler(payload)`, or queues it for the main thread."""
+def _callback(handler: Handler, inbox: queue.SimpleQueue | None, key: bool = False) -> Any:
+    """A Zenoh callback that runs `handler(payload)` (`key`: `handler((payload, key))`), or
+    queues it for the main thread."""
+    def data(sample: Any) -> Any:
+        payload = sample.payload.to_bytes()
+        return (payload, str(sample.key_expr)) if key else payload
     if inbox is None:
-        return lambda sample: handler(sample.payload.to_bytes())
-    return lambda sample: inbox.put((handler, sample.payload.to_bytes()))
+        return lambda sample: handler(data(sample))
+    return lambda sample: inbox.put((handler, data(sample)))
 
 
 def _serve(inbox: queue.SimpleQueue | None, stop: threading.Event, timeout: float) -> bool:
@@ -142,7 +151,7 @@ def _wait_for(predicate: Any, timeout: float, what: str) -> None:
 
 def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
                sensor_bytes: int, head_sensor_bytes: int, queued: bool = False,
-               dt: float = 0.01) -> dict[str, Any]:
+               dt: float = 0.01, head_ahead: bool = False) -> dict[str, Any]:
     """The hub: runs `warmup + ticks` lockstep ticks; returns the measured tick times."""
     import zenoh
 
@@ -155,21 +164,38 @@ def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
     starts: list[float] = [0.0] * total
     sensor_pubs: list[Any] = []
     inbox: queue.SimpleQueue | None = queue.SimpleQueue() if queued else None
+    head_key = f"{prefix}/robot/1/cmd"
+    ahead = {"opened": -1, "answered": -1}  # the head's tick opened early; its early answer
+
+    def open_head(k: int) -> None:  # called with the lock held
+        ahead["opened"] = k
+        sensor_pubs[0].put(sensor_payload(k, k * dt, True, head_sensor_bytes))
 
     def begin(k: int) -> None:  # called with the lock held
-        state["tick"], state["count"] = k, 0
+        state["tick"], state["count"] = k, int(ahead["answered"] == k)
         t = k * dt
         starts[k] = time.perf_counter()
         for j, pub in enumerate(sensor_pubs, start=1):
+            if j == 1 and ahead["opened"] == k:
+                continue
             pub.put(sensor_payload(k, t, j == 1, head_sensor_bytes if j == 1 else sensor_bytes))
+        if ahead["answered"] == k and k + 1 < total:
+            open_head(k + 1)
 
-    def on_cmd(payload: bytes) -> None:
+    def on_cmd(data: tuple[bytes, str]) -> None:
+        payload, key = data
         k = msgpack.unpackb(payload)["tick"]
         with lock:
+            head = key == head_key
+            if head and k == state["tick"] + 1 and ahead["opened"] == k:
+                ahead["answered"] = k
+                return
             if k != state["tick"]:
                 return
             state["count"] += 1
             if state["count"] < n:
+                if head and head_ahead and k + 1 < total:
+                    open_head(k + 1)
                 return
             ends[k] = time.perf_counter()
             if k + 1 < total:
@@ -185,7 +211,8 @@ def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
                 alive.discard(str(sample.key_expr))
 
     with zenoh.open(_zenoh_config(endpoint, None)) as session, \
-            session.declare_subscriber(f"{prefix}/robot/*/cmd", _callback(on_cmd, inbox)), \
+            session.declare_subscriber(f"{prefix}/robot/*/cmd",
+                                       _callback(on_cmd, inbox, key=True)), \
             session.liveliness().declare_subscriber(f"{prefix}/alive/robot/*", on_alive,
                                                     history=True), \
             session.declare_publisher(f"{prefix}/world/control") as control:
@@ -313,13 +340,15 @@ def message_sizes() -> dict[str, int]:
 
 
 def run_floor(n: int, ticks: int, warmup: int = 20, timeout: float = 120.0,
-              queued: bool = False, one_put: bool = False) -> dict[str, Any]:
+              queued: bool = False, one_put: bool = False, head_ahead: bool = False
+              ) -> dict[str, Any]:
     """Start the floor's world and N robots as processes, run it, stop them all."""
     prefix = f"bench/floor-{secrets.token_hex(4)}"
     endpoint = f"tcp/127.0.0.1:{free_listen_port()}"  # as fleet run: robots connect early
     sizes = message_sizes()
     common = ["-m", "bench.floor", "--prefix", prefix, "--n", str(n), "--endpoint", endpoint,
-              *(["--queued"] if queued else []), *(["--one-put"] if one_put else [])]
+              *(["--queued"] if queued else []), *(["--one-put"] if one_put else []),
+              *(["--head-ahead"] if head_ahead else [])]
     procs: list[subprocess.Popen] = []
     try:
         world = start([*common, "world", "--ticks", str(ticks), "--warmup", str(warmup),
@@ -339,6 +368,7 @@ def run_floor(n: int, ticks: int, warmup: int = 20, timeout: float = 120.0,
         result["message_bytes"] = sizes
         result["queued"] = queued
         result["one_put"] = one_put
+        result["head_ahead"] = head_ahead
         return result
     finally:
         stop(procs)
@@ -353,6 +383,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="callbacks queue to the main thread, as the fleet's processes did")
     p.add_argument("--one-put", action="store_true",
                    help="one publication per robot per tick: the follower hears the cmd")
+    p.add_argument("--head-ahead", action="store_true",
+                   help="the head's tick opens as soon as it answered the one before")
     sub = p.add_subparsers(dest="role", required=True)
     w = sub.add_parser("world")
     w.add_argument("--ticks", type=int, required=True)
@@ -368,7 +400,8 @@ def main(argv: list[str] | None = None) -> int:
     die_with_parent()
     if args.role == "world":
         result = world_main(args.prefix, args.n, args.ticks, args.warmup, args.endpoint,
-                            args.sensor_bytes, args.sensor_head_bytes, args.queued)
+                            args.sensor_bytes, args.sensor_head_bytes, args.queued,
+                            head_ahead=args.head_ahead)
         if not all(math.isfinite(x) and x > 0 for x in result["tick_s"]):
             print("non-positive tick time", file=sys.stderr)
             return 1

@@ -29,7 +29,8 @@ from bench.fleet_runs import (
     realtime_at_scale,
     topology_table,
 )
-from bench.floor import fleet_message_sizes, run_floor
+from bench.floor import run_floor
+from bench.floor_payloads import fleet_message_sizes
 from bench.goals import goal_table
 from bench.procs import ROOT
 from bench.world_step import bench_backend_tick, bench_world_step

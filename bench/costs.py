@@ -31,7 +31,7 @@ def _per_call_us(fn: Callable[[], Any], number: int) -> float:
 
 def robot_hop_us(number: int = 5000) -> dict[str, Any]:
     """Per-hop Python work of a fleet robot vs a floor robot, microseconds."""
-    from bench.floor import command_payload, sensor_payload
+    from bench.floor_payloads import command_payload, sensor_payload
 
     floor_s, floor_c = sensor_payload(1234, 12.34, False, 0), command_payload(1234, 12.34, 0, True)
 

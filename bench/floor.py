@@ -41,73 +41,22 @@ from typing import Any
 
 import msgpack
 
+from bench.floor_payloads import command_payload, message_sizes, sensor_payload
 from bench.procs import die_with_parent, start, stop
-from fleet.node.session import free_listen_port
+from fleet.node.session import SessionOptions, free_listen_port, make_config
 
 STARTUP_TIMEOUT_S = 60.0
 STALL_TIMEOUT_S = 10.0  # no tick completed for this long: the run is aborted
-
-
-# --- payloads ------------------------------------------------------------------------------
-
-
-def _pad_to(body: dict[str, Any], size: int) -> bytes:
-    """msgpack `body`, with a ``pad`` bin field if needed to reach `size` bytes."""
-    raw = msgpack.packb(body, use_bin_type=True)
-    if len(raw) >= size:
-        return raw
-    pad = max(0, size - len(raw) - 6)  # key "pad" (4 bytes) + bin8 header (2 bytes)
-    padded = msgpack.packb({**body, "pad": b"\0" * pad}, use_bin_type=True)
-    return padded
-
-
-def sensor_payload(tick: int, t: float, head: bool, size: int) -> bytes:
-    readings = [] if head else [[tick, t, 1.0, 0.01, 0.02]]
-    return _pad_to({"schema": 1, "tick": tick, "t": t, "lead_expected": not head,
-                    "readings": readings}, size)
-
-
-def command_payload(tick: int, t: float, size: int, sent: bool) -> bytes:
-    body: dict[str, Any] = {"schema": 1, "tick": tick, "t": t,
-                            "commands": [[tick, t, 0.3, 0.01]]}
-    if sent:
-        body["sent"] = [0.3, 0.01]
-    return _pad_to(body, size)
-
-
-def fleet_message_sizes() -> dict[str, Any]:
-    """Encoded sizes of the fleet's own sensor and command messages at a typical tick,
-    read from `fleet.wire.contract` (best effort: the schema evolves; None where it failed)."""
-    out: dict[str, Any] = {"sensor_follower": None, "sensor_head": None, "command": None,
-                           "lead": None}
-    try:
-        from fleet.wire import contract as c
-
-        k, t = 1234, 12.34
-        reading = c.Reading(k, t, 1.0, 0.01, 0.02)
-        out["sensor_follower"] = len(c.encode_sensor(c.SensorMsg(k, t, (reading,), True)))
-        out["sensor_head"] = len(c.encode_sensor(c.SensorMsg(k, t, (), False)))
-        command = c.Command(k, t, 0.3, 0.01)
-        out["command"] = len(c.encode_command(c.CommandMsg(k, t, (command,), (0.3, 0.01))))
-        out["lead"] = len(c.encode_command(c.CommandMsg(k, t, (command,))))
-    except Exception as exc:  # a schema change must not break the benchmark
-        out["error"] = f"{type(exc).__name__}: {exc}"
-    return out
 
 
 # --- the processes -------------------------------------------------------------------------
 
 
 def _zenoh_config(listen: str | None, connect: str | None) -> Any:
-    import zenoh
-
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    if connect:
-        conf.insert_json5("connect/endpoints", json.dumps([connect]))
-    conf.insert_json5("listen/endpoints", json.dumps([listen or "tcp/127.0.0.1:0"]))
-    return conf
+    """The fleet's own session config (`fleet.node.session.make_config`: peers on loopback,
+    the same transport), so that floor and fleet differ only in what they do per message."""
+    return make_config(SessionOptions("peer", (connect,) if connect else (),
+                                      (listen or "tcp/127.0.0.1:0",)))
 
 
 Handler = Any  # Callable[[bytes], None]
@@ -324,19 +273,6 @@ def robot_main(prefix: str, n: int, robot: int, endpoint: str, command_bytes: in
 
 
 # --- the launcher --------------------------------------------------------------------------
-
-
-def message_sizes() -> dict[str, int]:
-    """The floor's payload sizes: the fleet's own sizes where known, else the floor's."""
-    fleet = fleet_message_sizes()
-    own = {"sensor": len(sensor_payload(1234, 12.34, False, 0)),
-           "sensor_head": len(sensor_payload(1234, 12.34, True, 0)),
-           "command": len(command_payload(1234, 12.34, 0, sent=True)),
-           "lead": len(command_payload(1234, 12.34, 0, sent=False))}
-    return {"sensor": max(own["sensor"], fleet.get("sensor_follower") or 0),
-            "sensor_head": max(own["sensor_head"], fleet.get("sensor_head") or 0),
-            "command": max(own["command"], fleet.get("command") or 0),
-            "lead": max(own["lead"], fleet.get("lead") or 0)}
 
 
 def run_floor(n: int, ticks: int, warmup: int = 20, timeout: float = 120.0,

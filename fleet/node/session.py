@@ -139,9 +139,12 @@ def make_config(options: SessionOptions) -> zenoh.Config:
     if options.connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(options.connect)))
         # The fleet starts all its processes at once: the first try often comes before the
-        # world listens, and Zenoh's default retry waits a full second after it.
+        # world listens, and Zenoh's default retry waits a full second after it. Forked
+        # robots are up before the world (its imports): with retries every 50 ms doubling,
+        # they joined 170-200 ms after it listened, with at most 50 ms between tries
+        # 32-44 ms (a refused connect on loopback costs next to nothing).
         conf.insert_json5("connect/retry", json.dumps(
-            {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 2}))
+            {"period_init_ms": 10, "period_max_ms": 50, "period_increase_factor": 1.5}))
     if options.listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(options.listen)))
     elif options.mode == "peer":

@@ -191,6 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="s to wait for every robot to be alive")
     p.add_argument("--resume", action="store_true",
                    help="continue the run recorded in --out from its last complete tick")
+    p.add_argument("--resolved-fd", type=int, help=argparse.SUPPRESS)  # fleet run's hand-off
     p.set_defaults(func=cmd_world)
 
     p = sub.add_parser("gateway", help="a hardware-gateway world: readings from a source, "

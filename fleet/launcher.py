@@ -139,11 +139,13 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
             config, zenoh=dataclasses.replace(config.zenoh, topology="chain"))
     else:
         config_for_robots = config
-    # The robots get the scenario as loaded here, overrides and all (fleet.scenario.handoff):
-    # none of them parses and checks the YAML again.
+    # The world and the robots get the scenario as loaded here, overrides and all
+    # (fleet.scenario.handoff): none of them parses and checks the YAML again (the world's
+    # start is what every robot waits for).
     handoff = handoff_fd(config_for_robots)
     robot_common = common if handoff is None else [config_path, "--run-id", run_id,
                                                    "--resolved-fd", str(handoff)]
+    handed = () if handoff is None else (handoff,)
     schedule = ProcessSchedule(config.faults.processes, config.dt)
     scheduled = schedule.process_names(config.faults.processes)
     world_restarts = schedule.world_restarts()
@@ -187,7 +189,7 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
             _start_router(fleet, endpoint, config.zenoh.router_config, watch)
         if handoff is not None:  # it imports while the world starts (fleet.forkserver)
             fleet.start_forkserver((handoff,))
-        world_args = ["world", *common, "--out", str(out_dir), *net.world, "--progress",
+        world_args = ["world", *robot_common, "--out", str(out_dir), *net.world, "--progress",
                       *_zenoh_config_arg(config.zenoh.world_config), *extra_world_args]
         def on_listening() -> None:
             # How to reach this run while it lives (`fleet status RUN_DIR` reads it), written
@@ -199,7 +201,7 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
                      "through_router": net.topology == "router", "topology": net.topology,
                      "config": config_path, "started": time.time()}, indent=2))
 
-        world = fleet.start("world", world_args, stdout=subprocess.PIPE)
+        world = fleet.start("world", world_args, stdout=subprocess.PIPE, pass_fds=handed)
         if record:
             # Before any robot: the recorder must see tick 0.
             recorder = _start_recorder(fleet, run_id, out_dir / "run.mcap", [*net.observer],
@@ -223,7 +225,8 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
                 # The world is the clock: while it is down no simulated time passes, so
                 # its downtime is wall time (restart_at - kill_at).
                 stop.sleep(max(0.0, fault.down_until - fault.kill_at))
-                world = fleet.start("world", [*world_args, "--resume"], stdout=subprocess.PIPE)
+                world = fleet.start("world", [*world_args, "--resume"], stdout=subprocess.PIPE,
+                                    pass_fds=handed)
                 continue
             break
         deadline = time.monotonic() + ROBOT_EXIT_GRACE_S

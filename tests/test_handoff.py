@@ -13,6 +13,7 @@ import pytest
 import yaml
 from fleet_helpers import PAPER, ROOT, fleet_cmd
 
+from fleet.node.session import free_loopback_port
 from fleet.preflight import load_scenario
 from fleet.scenario.handoff import decode, encode, handoff_fd
 from fleet.scenario.runtime import ScenarioConfig
@@ -93,3 +94,20 @@ def test_a_bad_hand_over_is_one_line_and_exit_2(content: bytes | None, extra: tu
     assert result.returncode == EXIT_CONFIG, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], result.stderr
+
+
+def test_the_world_reads_the_handed_scenario_not_its_config_file(tmp_path: Path) -> None:
+    """`fleet run` hands its world the scenario too: handed paper (3 robots) with
+    column10.yaml (10 robots) as CONFIG, the world waits for robots 1..3."""
+    fd = handoff_fd(load_scenario(PAPER, {}))
+    assert fd is not None
+    try:
+        result = subprocess.run(fleet_cmd(
+            "world", str(ROOT / "configs" / "column10.yaml"), "--run-id", "handoff",
+            "--resolved-fd", str(fd), "--out", str(tmp_path / "run"), "--listen",
+            f"tcp/127.0.0.1:{free_loopback_port()}", "--startup-timeout", "0.5"),
+            capture_output=True, text=True, timeout=60, pass_fds=(fd,))
+    finally:
+        os.close(fd)
+    assert result.returncode != 0  # no robot came
+    assert "waiting for robots [1, 2, 3]" in result.stderr, result.stderr

@@ -179,16 +179,15 @@ class WorldContract:
             if tick == 5:
                 # Lockstep: without robot 3's answer, tick 6 opens for no follower. It may
                 # open for the head, which answered tick 5: its message carries no reading.
-                try:
-                    robot, payload, _ = robots.next_reading(timeout=0.3)
-                except queue.Empty:
-                    pass
-                else:
+                deadline = time.monotonic() + 0.6
+                while (left := deadline - time.monotonic()) > 0:
+                    try:
+                        robot, payload, _ = robots.next_reading(timeout=left)
+                    except queue.Empty:
+                        break
                     msg = decode_sensor(keys.sensor(robot), payload)
-                    assert (robot, msg.tick, msg.readings) == (1, 6, ())
+                    assert (robot, msg.tick, msg.readings) == (1, 6, ()) and not early
                     early[robot] = msg
-                with pytest.raises(queue.Empty):
-                    robots.next_reading(timeout=0.3)
             robots.answer(3, tick)
             for robot, msg in got.items():
                 seen[robot].append(msg.tick)

@@ -130,7 +130,8 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
     endpoint = config.zenoh.world_endpoint or f"tcp/127.0.0.1:{free_listen_port()}"
     common = _common_args(config_path, overrides, allow_infeasible, run_id)
     fleet = Fleet(out_dir)
-    net = plan_network(config, resolve_topology(config.zenoh, len(config.robots), topology),
+    net = plan_network(config, resolve_topology(config.zenoh, len(config.robots), topology,
+                                                config.clock),
                        endpoint, free_listen_port)
     if net.topology == "chain" and config.zenoh.topology != "chain":
         # The processes load the scenario themselves: tell them it is a chain (gossip off).

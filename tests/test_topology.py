@@ -24,8 +24,22 @@ from fleet_helpers import (
 )
 
 from bench.fleet_runs import write_column_config
-from fleet.scenario.config import load_config
+from fleet.scenario.config import ZenohSpec, load_config
+from fleet.scenario.network import resolve_topology
 from fleet.topology import plan_network
+
+
+@pytest.mark.parametrize(("mode", "n", "clock", "chosen", "expected"), [
+    ("auto", 10, "lockstep", None, "mesh"),
+    ("auto", 11, "lockstep", None, "chain"),  # the tick's hops down the column: one each
+    ("auto", 11, "realtime", None, "router"),  # the router's one fan-out point
+    ("peer", 50, "lockstep", None, "mesh"),
+    ("client", 3, "lockstep", None, "router"),
+    ("auto", 50, "lockstep", "router", "router"),  # --topology / --router win
+])
+def test_auto_picks_the_topology_by_size_and_clock(mode: str, n: int, clock: str,
+                                                   chosen: str | None, expected: str) -> None:
+    assert resolve_topology(ZenohSpec(mode=mode), n, chosen, clock) == expected
 
 
 def test_a_chain_links_each_robot_to_the_world_and_its_leader() -> None:

@@ -131,7 +131,8 @@ class Zenoh(_Strict):
     """How the processes are linked. `topology` (for `fleet run`): `mesh`, the world
     listening and gossip linking every pair of peers; `router`, every process a client of
     one router; `chain`, each robot linked to the world, its leader and its follower only;
-    `auto` picks by the number of robots (fleet.scenario.network.resolve_topology)."""
+    `auto` picks by the number of robots and the clock
+    (fleet.scenario.network.resolve_topology)."""
 
     mode: Literal["auto", "peer", "client"] = "auto"
     topology: Literal["auto", "mesh", "router", "chain"] = "auto"

@@ -71,18 +71,23 @@ def topology_problem(topology: str, mode: str, connect: tuple[str, ...]) -> str 
     return None
 
 
-def resolve_topology(zenoh: ZenohSpec, n_robots: int, chosen: str | None = None) -> str:
+def resolve_topology(zenoh: ZenohSpec, n_robots: int, chosen: str | None = None,
+                     clock: str = "lockstep") -> str:
     """The topology `fleet run` builds: `chosen` (its --topology, --router), else the
-    scenario's; `auto` is a router for a client fleet or more than AUTO_ROUTER_ABOVE
-    robots, else a mesh."""
+    scenario's; `auto` is a router for a client fleet, a mesh for a peer one, and else a
+    mesh up to AUTO_ROUTER_ABOVE robots; above, a chain in lockstep and a router in
+    realtime. Measured (docs/performance.md, issue 14): in lockstep a tick resolves down
+    the column, one hop per robot, and a chain has one hop per link where a router has two
+    (16 robots: 4.9-8.2 ms per tick against 7.0-10.9; 30: 10.3-11.4 against 14.5-17.5);
+    in realtime the router's single fan-out point kept the worst robot's lateness lower."""
     topology = chosen or zenoh.topology
     if topology != "auto":
         return topology
     if zenoh.mode == "client":
         return "router"
-    if zenoh.mode == "peer":
+    if zenoh.mode == "peer" or n_robots <= AUTO_ROUTER_ABOVE:
         return "mesh"
-    return "router" if n_robots > AUTO_ROUTER_ABOVE else "mesh"
+    return "chain" if clock == "lockstep" else "router"
 
 
 def zenoh_spec(z: model.Zenoh, source: str) -> ZenohSpec:

@@ -111,7 +111,7 @@ class SafetySpec:
 
 @dataclass(frozen=True)
 class ZenohSpec:
-    mode: str = "auto"  # auto: peer up to AUTO_ROUTER_ABOVE robots, a router above
+    mode: str = "auto"  # auto: `fleet run` picks the topology (`resolve_topology`)
     topology: str = "auto"  # TOPOLOGIES; `fleet run` resolves auto (`resolve_topology`)
     world_endpoint: str | None = None  # where the world listens; peers connect there
     connect: tuple[str, ...] = ()

@@ -36,10 +36,13 @@ from fleet.topology import plan_network
     ("peer", 50, "lockstep", None, "mesh"),
     ("client", 3, "lockstep", None, "router"),
     ("auto", 50, "lockstep", "router", "router"),  # --topology / --router win
+    ("auto", 11, "lockstep", "connect", "router"),  # a chain takes no endpoints of the user's
 ])
 def test_auto_picks_the_topology_by_size_and_clock(mode: str, n: int, clock: str,
                                                    chosen: str | None, expected: str) -> None:
-    assert resolve_topology(ZenohSpec(mode=mode), n, chosen, clock) == expected
+    connect = ("tcp/127.0.0.1:7447",) if chosen == "connect" else ()
+    spec = ZenohSpec(mode=mode, connect=connect)
+    assert resolve_topology(spec, n, None if chosen == "connect" else chosen, clock) == expected
 
 
 def test_a_chain_links_each_robot_to_the_world_and_its_leader() -> None:

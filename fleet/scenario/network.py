@@ -75,11 +75,12 @@ def resolve_topology(zenoh: ZenohSpec, n_robots: int, chosen: str | None = None,
                      clock: str = "lockstep") -> str:
     """The topology `fleet run` builds: `chosen` (its --topology, --router), else the
     scenario's; `auto` is a router for a client fleet, a mesh for a peer one, and else a
-    mesh up to AUTO_ROUTER_ABOVE robots; above, a chain in lockstep and a router in
-    realtime. Measured (docs/performance.md, issue 14): in lockstep a tick resolves down
-    the column, one hop per robot, and a chain has one hop per link where a router has two
-    (16 robots: 4.9-8.2 ms per tick against 7.0-10.9; 30: 10.3-11.4 against 14.5-17.5);
-    in realtime the router's single fan-out point kept the worst robot's lateness lower."""
+    mesh up to AUTO_ROUTER_ABOVE robots; above, a chain in lockstep (unless
+    `zenoh.connect` names endpoints) and a router in realtime. Measured (issue 14,
+    docs/performance.md): in lockstep a tick resolves down the column, one hop per robot,
+    and a chain has one hop per link where a router has two (16 robots: 4.9-8.2 ms per
+    tick against 7.0-10.9; 30: 10.3-11.4 against 14.5-17.5); in realtime the router's
+    single fan-out point kept the worst robot's lateness lower."""
     topology = chosen or zenoh.topology
     if topology != "auto":
         return topology
@@ -87,7 +88,8 @@ def resolve_topology(zenoh: ZenohSpec, n_robots: int, chosen: str | None = None,
         return "router"
     if zenoh.mode == "peer" or n_robots <= AUTO_ROUTER_ABOVE:
         return "mesh"
-    return "chain" if clock == "lockstep" else "router"
+    # (a chain links the fleet's own processes only: not with endpoints of the user's)
+    return "chain" if clock == "lockstep" and not zenoh.connect else "router"
 
 
 def zenoh_spec(z: model.Zenoh, source: str) -> ZenohSpec:

@@ -8,8 +8,9 @@ fork is safe there, unlike in the launcher), and the two processes draw half the
 each (issue 14). `fleet report DIR` does the same, the worker's import being its own.
 
 The worker is a fresh interpreter (`python -m fleet.figure_worker`, exec'd, never a fork
-of the launcher) started through `fleet.node.children.start_child`: it gets SIGTERM if
-its parent dies, and its fork likewise if the worker dies. It reads one job, a JSON line
+of the launcher) started as the fleet's processes are (`start_fleet_child`, no orphan guard:
+one interpreter, not two): it asks for SIGTERM when its parent dies (`die_with_parent`),
+and its fork likewise when the worker dies. It reads one job, a JSON line
 on stdin, draws, answers with one JSON line on stdout and exits; an end of stdin without
 a job ends it too. Whatever goes wrong with it (it died, it hung past DRAW_TIMEOUT_S, it
 answered nonsense), the launcher kills it and draws the figures itself, so that a broken
@@ -29,13 +30,14 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from fleet.node.children import die_with_parent, start_child
+from fleet.node.children import PARENT_ENV, die_with_parent, start_fleet_child
 from fleet.run_processes import pump_lines
 from fleet.runfolder.layout import FIGURE_NAMES, figures_dir
 
 # What the worker's fork draws: about half the drawing time of the paper run (fig5 + fig6
 # against fig7 + fig8, ~0.4 s of CPU each).
 FORK_FIGURES = ("fig5_trajectories.png", "fig6_formation_errors.png")
+MODULE = "fleet.figure_worker"
 DRAW_TIMEOUT_S = 30.0  # for the worker's answer, from the job
 STOP_GRACE_S = 2.0
 # numpy's BLAS would start a thread pool at import: the worker is to have no thread when
@@ -60,9 +62,8 @@ class FigureWorker:
         figures are then drawn here). Start it from the thread that will wait for it: its
         parent-death signal is tied to that thread."""
         try:
-            process = start_child([sys.executable, "-m", "fleet.figure_worker"],
-                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                  env={**os.environ, **WORKER_ENV})
+            process = start_fleet_child([], {**os.environ, **WORKER_ENV}, module=MODULE,
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         except OSError:
             return None
         return cls(process)
@@ -201,6 +202,9 @@ def main() -> int:
     # Ctrl+C reaches the whole process group; it stops the run, whose figures are still
     # drawn: the launcher decides when this process ends (it closes stdin, or it dies).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = os.environ.get(PARENT_ENV)
+    if parent and not die_with_parent(int(parent)):
+        return 1  # the launcher is gone already
     try:
         import fleet.report  # noqa: F401  (now, while the run goes on)
 

@@ -136,16 +136,16 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
     if net.topology == "chain" and config.zenoh.topology != "chain":
         # The processes load the scenario themselves: tell them it is a chain (gossip off).
         common += ["--set", 'zenoh.topology="chain"']
-        config_for_robots = dataclasses.replace(
+        handed_config = dataclasses.replace(
             config, zenoh=dataclasses.replace(config.zenoh, topology="chain"))
     else:
-        config_for_robots = config
+        handed_config = config
     # The world and the robots get the scenario as loaded here, overrides and all
     # (fleet.scenario.handoff): none of them parses and checks the YAML again (the world's
     # start is what every robot waits for).
-    handoff = handoff_fd(config_for_robots)
-    robot_common = common if handoff is None else [config_path, "--run-id", run_id,
-                                                   "--resolved-fd", str(handoff)]
+    handoff = handoff_fd(handed_config)
+    handed_common = common if handoff is None else [config_path, "--run-id", run_id,
+                                                    "--resolved-fd", str(handoff)]
     handed = () if handoff is None else (handoff,)
     schedule = ProcessSchedule(config.faults.processes, config.dt)
     scheduled = schedule.process_names(config.faults.processes)
@@ -169,9 +169,9 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
 
     def start_robot(robot_id: int) -> None:
         fleet.start_robot(f"robot-{robot_id}", [
-            "robot", *robot_common, "--id", str(robot_id), *net.robot(robot_id),
+            "robot", *handed_common, "--id", str(robot_id), *net.robot(robot_id),
             *_zenoh_config_arg(config.robot(robot_id).zenoh_config), *extra_robot_args],
-            () if handoff is None else (handoff,), watch)
+            handed, watch)
 
     def on_progress(tick: int) -> None:
         nonlocal started
@@ -189,8 +189,8 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
             # Our own router on the run's endpoint; the world and the robots are its clients.
             _start_router(fleet, endpoint, config.zenoh.router_config, watch)
         if handoff is not None:  # it imports while the world starts (fleet.forkserver)
-            fleet.start_forkserver((handoff,))
-        world_args = ["world", *robot_common, "--out", str(out_dir), *net.world, "--progress",
+            fleet.start_forkserver(handed)
+        world_args = ["world", *handed_common, "--out", str(out_dir), *net.world, "--progress",
                       *_zenoh_config_arg(config.zenoh.world_config), *extra_world_args]
         def on_listening() -> None:
             # How to reach this run while it lives (`fleet status RUN_DIR` reads it), written

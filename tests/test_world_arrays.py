@@ -101,6 +101,13 @@ def test_held_commands_keep_the_newest_by_t_and_a_dead_robot_stands() -> None:
     assert held.w.tolist() == [0.0, 0.1, 0.0]
     held.stand(2, 6, 0.06)
     assert held.tick_of(2) == 6 and held.v[1] == 0.0 and held.w[1] == 0.0
+    # Its answer to the tick it died in, taken after: it still stands (it did not, once,
+    # in test_fleet_run: the dead robot moved on with that answer to the end of the run).
+    held.take(2, CommandMsg(6, 0.06, (Command(6, 0.06, 0.7, 0.2),)))
+    assert held.v[1] == 0.0 and held.w[1] == 0.0
+    held.take(2, CommandMsg(7, 0.07, (Command(7, 0.07, 0.7, 0.2),)))  # back: it moves
+    assert held.v[1] == 0.7
+    held.stand(2, 8, 0.08)
     held.restore(9, 0.09, {1: (0.1, 0.2), 2: (0.3, 0.4), 3: (0.5, 0.6)})
     assert held.v.tolist() == [0.1, 0.3, 0.5] and held.tick_of(3) == 9
 

@@ -50,12 +50,15 @@ class HeldCommands:
         self.tick[n], self.t[n], self.v[n], self.w[n] = command
 
     def take(self, robot: int, msg: CommandMsg) -> None:
+        # Strictly newer: a command of the instant held is a duplicate, or the answer of a
+        # robot that died in that tick, after it answered (`stand`).
         fresh = newest(msg.commands)
-        if fresh is not None and fresh.t >= self.t[self.index[robot]]:
+        if fresh is not None and fresh.t > self.t[self.index[robot]]:
             self._hold(robot, fresh)
 
     def stand(self, robot: int, tick: int, t: float) -> None:
-        """A dead robot's wheels get no more commands: it stands where it died."""
+        """A dead robot's wheels get no more commands: it stands where it died, from its
+        tick `tick` on, even if its answer to that tick is still to be applied."""
         self._hold(robot, Command(tick, t, 0.0, 0.0))
 
     def restore(self, tick: int, t: float, applied: Mapping[int, tuple[float, float]]) -> None:

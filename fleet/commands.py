@@ -7,7 +7,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -79,10 +78,9 @@ def _session_options(args: argparse.Namespace, config: ScenarioConfig,
 
 def _die_with_parent() -> None:
     """A process started by `fleet run` ends when its parent does: no orphans (Linux)."""
-    from fleet.node.children import PARENT_ENV, die_with_parent
+    from fleet.node.children import die_with_launcher
 
-    parent = os.environ.get(PARENT_ENV)
-    if parent and not die_with_parent(int(parent)):
+    if not die_with_launcher():
         sys.exit(1)
 
 

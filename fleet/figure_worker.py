@@ -30,7 +30,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from fleet.node.children import PARENT_ENV, die_with_parent, start_fleet_child
+from fleet.node.children import die_with_launcher, die_with_parent, start_fleet_child
 from fleet.run_processes import pump_lines
 from fleet.runfolder.layout import FIGURE_NAMES, figures_dir
 
@@ -202,8 +202,7 @@ def main() -> int:
     # Ctrl+C reaches the whole process group; it stops the run, whose figures are still
     # drawn: the launcher decides when this process ends (it closes stdin, or it dies).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    parent = os.environ.get(PARENT_ENV)
-    if parent and not die_with_parent(int(parent)):
+    if not die_with_launcher():
         return 1  # the launcher is gone already
     try:
         import fleet.report  # noqa: F401  (now, while the run goes on)

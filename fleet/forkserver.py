@@ -267,10 +267,9 @@ def _fork(argv: list[str], log: str, area: tuple[int, int]) -> int:
 
 
 def main(argv: list[str]) -> int:
-    from fleet.node.children import PARENT_ENV, die_with_parent
+    from fleet.node.children import die_with_launcher
 
-    parent = os.environ.get(PARENT_ENV)
-    if parent and not die_with_parent(int(parent), signal.SIGKILL):
+    if not die_with_launcher(signal.SIGKILL):
         return 1  # (SIGKILL: its robots are the launcher's, they have their own signal)
     area = _arg_area()
     _set_cmdline([sys.executable, "-m", MODULE], area)

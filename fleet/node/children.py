@@ -43,6 +43,14 @@ def die_with_parent(parent_pid: int, sig: int = signal.SIGTERM) -> bool:
     return os.getppid() == parent_pid
 
 
+def die_with_launcher(sig: int = signal.SIGTERM) -> bool:
+    """`die_with_parent` for a child started by `start_fleet_child` (its parent's pid in
+    FLEET_PARENT_PID); False if that parent is gone already (the caller should exit). A
+    process started otherwise (by hand) has no such parent: True."""
+    parent = os.environ.get(PARENT_ENV)
+    return not parent or die_with_parent(int(parent), sig)
+
+
 def guarded(argv: Sequence[str]) -> list[str]:
     """`argv` run under the orphan guard of this process (as is elsewhere than Linux)."""
     if not sys.platform.startswith("linux"):

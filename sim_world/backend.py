@@ -17,10 +17,11 @@ from sim_world.driven import DrivenWorld
 from sim_world.kinematics import (
     errors_from_measurements,
     formation_errors_truth,
-    noisy_measurements,
+    noise_draws,
     relative_measurements,
     saturate_to_ellipse,
     unicycle_step,
+    with_noise,
 )
 
 if TYPE_CHECKING:
@@ -47,10 +48,25 @@ class SimWorld(DrivenWorld, WorldBackend):
         self.t = 0.0
         self.drives = {r.id: _drive(r, config) for r in robots} if config.can.enabled else {}
         self.kind = WorldKind("kinematic", can_wheels=bool(self.drives), ground_truth=True,
-                              any_thread=True)
+                              any_thread=True, separable=not self.drives)
         self._d = np.array([r.d for r in robots[1:]])
         # The true (l, psi, beta) of the poses they were measured on (`sense_arrays`).
         self._true: tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+        # Each tick's noise, drawn for all followers when the first of them reads that tick
+        # (in tick order, whichever robot reads first), until the last has read it.
+        self._draws: dict[int, np.ndarray] = {}
+        self._drawn_to = -1
+
+    def _noise(self, tick: int) -> np.ndarray:
+        draws = self._draws.get(tick)
+        if draws is not None:
+            return draws
+        if tick <= self._drawn_to:
+            raise ValueError(f"the noise of tick {tick} was drawn and used up already")
+        while self._drawn_to < tick:  # in tick order, whichever tick is asked first
+            self._drawn_to += 1
+            self._draws[self._drawn_to] = noise_draws(self.rng, self.noise_std)
+        return self._draws[tick]
 
     def sense_arrays(self, tick: int, t: float) -> Sensed:
         self.t = t
@@ -58,8 +74,38 @@ class SimWorld(DrivenWorld, WorldBackend):
         # The shell asks for the errors of these same poses before it actuates: kept, they
         # cost no second pass over the column (`formation_errors`).
         self._true = (self.poses, true)
-        l_ij, psi, beta = noisy_measurements(self.rng, true, self.noise_std) if self.noisy else true
-        return Sensed(l_ij, psi, beta)
+        if self.noisy:
+            true_or_noisy = with_noise(true, self._noise(tick))
+            # Every follower has read tick `tick`; a resumed world drew the ticks before it
+            # (the same draws as the run it resumes) and needs them no more.
+            self._draws = {} if len(self._draws) == 1 else {
+                k: d for k, d in self._draws.items() if k > tick}
+        else:
+            true_or_noisy = true
+        return Sensed(*true_or_noisy)
+
+    def sense_rows(self, rows: np.ndarray, ticks: np.ndarray, leaders: np.ndarray
+                   ) -> tuple[Sensed, tuple[np.ndarray, np.ndarray]]:
+        m = len(rows)
+        pairs = np.concatenate([leaders, self.poses[rows]])
+        true = relative_measurements(pairs, slice(0, m), slice(m, 2 * m))
+        errors = errors_from_measurements(true[0], true[1], self._d[rows - 1])
+        if not self.noisy:
+            return Sensed(*true), errors
+        draws = np.array([self._noise(k)[n - 1] for n, k in zip(rows.tolist(), ticks.tolist())])
+        for n, k in zip(rows.tolist(), ticks.tolist()):
+            if n == len(self.robot_ids) - 1:  # the tail reads each tick last
+                del self._draws[k]
+        return Sensed(*with_noise(true, draws.reshape(m, 3))), errors
+
+    def step_rows(self, rows: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float
+                  ) -> Applied:
+        v_out, w_out, cut = saturate_to_ellipse(v, w, self.a[rows], self.b[rows])
+        self.saturation_counts[rows] += cut
+        poses = self.poses.copy()  # a new array: `formation_errors` keys its cache on it
+        poses[rows] = unicycle_step(self.poses[rows], v_out, w_out, dt)
+        self.poses = poses
+        return v_out, w_out
 
     def sense(self, tick: int, t: float) -> dict[int, Reading | None]:
         return readings_of(self.sense_arrays(tick, t), self.robot_ids, tick, t)

@@ -75,7 +75,19 @@ def noisy_measurements(
     A draw is made for every quantity every tick, even at std 0, so that changing one
     robot's noise leaves every other robot's draws unchanged for the same seed.
     """
-    draws = rng.standard_normal(std.shape) * std
+    return with_noise(true, noise_draws(rng, std))
+
+
+def noise_draws(rng: np.random.Generator, std: np.ndarray) -> np.ndarray:
+    """One tick's noise for every follower, (M, 3): drawn for all of them at once, so that a
+    tick's draws do not depend on which followers read it first (`fleet.world.skew`)."""
+    draws: np.ndarray = rng.standard_normal(std.shape) * std
+    return draws
+
+
+def with_noise(true: tuple[np.ndarray, np.ndarray, np.ndarray], draws: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The readings: the true (l, psi, beta) plus the draws (rows in the same order)."""
     l_ij = np.maximum(true[0] + draws[:, 0], 0.0)
     return (l_ij, np.asarray(wrap_angle(true[1] + draws[:, 1])),
             np.asarray(wrap_angle(true[2] + draws[:, 2])))

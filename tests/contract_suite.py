@@ -12,6 +12,7 @@ import json
 import queue
 import subprocess
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import msgpack
@@ -91,6 +92,60 @@ class FakeRobots:
             entity.undeclare()
 
 
+class Column:
+    """The fake robots answering as a column's robots do: each robot its readings in tick
+    order, a follower a tick only once its leader has answered that tick (its lead is out),
+    whether the world opens a tick for every robot at once (a barrier) or for each robot
+    once its leader has answered it (pipelined, `fleet.world.skew`)."""
+
+    def __init__(self, robots: FakeRobots, keys: Keys) -> None:
+        self.robots, self.keys = robots, keys
+        self.answered = {robot: -1 for robot in range(1, N_ROBOTS + 1)}
+        self.waiting: dict[int, SensorMsg] = {}
+        self.seen: dict[int, list[int]] = {robot: [] for robot in self.answered}
+        self.arrived: dict[tuple[int, int], float] = {}  # (robot, tick): monotonic time
+        self.silent: set[tuple[int, int]] = set()  # (robot, tick) never answered
+        self.before_answer: Callable[[int, int], None] = lambda robot, tick: None
+
+    def receive(self, timeout: float = 10.0) -> tuple[int, SensorMsg]:
+        """The next reading: a valid envelope of the tick after the one its robot answered."""
+        robot, payload, at = self.robots.next_reading(timeout=timeout)
+        msg = decode_sensor(self.keys.sensor(robot), payload)
+        assert msg.tick == self.answered[robot] + 1 and robot not in self.waiting, \
+            (robot, msg.tick, self.answered)
+        assert msg.t == pytest.approx(msg.tick * DT)
+        if robot == 1:
+            assert msg.readings == () and not msg.lead_expected
+        else:
+            assert msg.lead_expected and len(msg.readings) == 1
+            assert msg.readings[0].l >= 0
+        self.seen[robot].append(msg.tick)
+        self.arrived[robot, msg.tick] = at
+        self.waiting[robot] = msg
+        return robot, msg
+
+    def answer_ready(self, skip: frozenset[int] = frozenset()) -> None:
+        """Answer, down the column, every reading whose leader has answered its tick."""
+        for robot in sorted(self.answered):
+            msg = self.waiting.get(robot)
+            if msg is None or robot in skip or (
+                    robot > 1 and self.answered[robot - 1] < msg.tick):
+                continue
+            self.before_answer(robot, msg.tick)
+            if (robot, msg.tick) not in self.silent:
+                self.robots.answer(robot, msg.tick)
+            self.answered[robot] = msg.tick
+            del self.waiting[robot]
+
+    def run(self, ticks: int, timeout: float = 90.0) -> None:
+        """Until every robot has answered tick `ticks - 1`."""
+        deadline = time.monotonic() + timeout
+        while min(self.answered.values()) < ticks - 1:
+            assert time.monotonic() < deadline, self.answered
+            self.receive(timeout=20.0)
+            self.answer_ready()
+
+
 class WorldContract:
     """Subclass and implement `start_world`; every test_* here then runs against it."""
 
@@ -148,50 +203,38 @@ class WorldContract:
         assert [str(r.ok.key_expr) for r in replies if r.ok] == [keys.alive_world()]
 
     def test_no_tick_before_every_robot_is_alive(self, world) -> None:
-        robots, *_ = world
+        robots, *_, keys, _ = world
         robots.join(1, 2)
         with pytest.raises(queue.Empty):
             robots.next_reading(timeout=0.5)
         robots.join(3)
-        first = {robots.next_reading()[0] for _ in range(N_ROBOTS)}
-        assert first == {1, 2, 3}
+        column = Column(robots, keys)
+        column.run(1)
+        assert {robot: ticks[0] for robot, ticks in column.seen.items()} == {1: 0, 2: 0, 3: 0}
 
     def test_one_valid_envelope_per_robot_per_tick_and_lockstep(self, world) -> None:
         robots, process, out, keys, _ = world
         robots.join(1, 2, 3)
-        seen: dict[int, list[int]] = {1: [], 2: [], 3: []}
-        early: dict[int, SensorMsg] = {}  # the head's next tick, opened before the others'
-        for tick in range(self.ticks):
-            got: dict[int, SensorMsg] = early
-            early = {}
-            while len(got) < N_ROBOTS:
-                robot, payload, _ = robots.next_reading()
-                got[robot] = decode_sensor(keys.sensor(robot), payload)
-            assert {m.tick for m in got.values()} == {tick}
-            assert all(m.t == pytest.approx(tick * DT) for m in got.values())
-            assert got[1].readings == () and not got[1].lead_expected
-            for follower in (2, 3):
-                assert got[follower].lead_expected
-                assert len(got[follower].readings) == 1
-                assert got[follower].readings[0].l >= 0
-            for robot in (1, 2):
-                robots.answer(robot, tick)
-            if tick == 5:
-                # Lockstep: without robot 3's answer, tick 6 opens for no follower. It may
-                # open for the head, which answered tick 5: its message carries no reading.
-                deadline = time.monotonic() + 0.6
-                while (left := deadline - time.monotonic()) > 0:
-                    try:
-                        robot, payload, _ = robots.next_reading(timeout=left)
-                    except queue.Empty:
-                        break
-                    msg = decode_sensor(keys.sensor(robot), payload)
-                    assert (robot, msg.tick, msg.readings) == (1, 6, ()) and not early
-                    early[robot] = msg
-            robots.answer(3, tick)
-            for robot, msg in got.items():
-                seen[robot].append(msg.tick)
-        assert all(ticks == list(range(self.ticks)) for ticks in seen.values())
+        column = Column(robots, keys)
+
+        def hold(robot: int, tick: int) -> None:
+            """Lockstep: while robot 3 holds its answer to tick 5 back, no later tick opens
+            for it, and the column ahead runs at most a tick per robot further: its
+            leader's tick 6 (a pipelined world opens it) and the head's 7."""
+            if (robot, tick) != (3, 5):
+                return
+            deadline = time.monotonic() + 0.6
+            while (left := deadline - time.monotonic()) > 0:
+                try:
+                    early, msg = column.receive(timeout=left)
+                except queue.Empty:
+                    break
+                assert early != 3 and msg.tick <= {1: 7, 2: 6}[early], (early, msg.tick)
+                column.answer_ready(skip=frozenset({3}))
+
+        column.before_answer = hold
+        column.run(self.ticks)
+        assert all(ticks == list(range(self.ticks)) for ticks in column.seen.values())
         control = decode_control(keys.control(), robots.controls.get(timeout=10))
         assert control.kind == "end"
 
@@ -213,16 +256,11 @@ class WorldContract:
         stretch the timeout of the one that does not: it counts from that tick's readings."""
         robots, process, out, keys, session = world
         robots.join(1, 2, 3)
-        silent_tick, opened = 8, 0.0
-        for tick in range(self.ticks):
-            arrived = [robots.next_reading(timeout=20.0) for _ in range(N_ROBOTS)]
-            if tick == silent_tick + 1:
-                waited = max(at for *_, at in arrived) - opened
-                assert TICK_TIMEOUT_S - 0.2 <= waited < TICK_TIMEOUT_S + 1.5, waited
-            opened = max(at for *_, at in arrived)
-            for robot in (1, 2, 3):
-                if not (robot == 3 and tick == silent_tick):
-                    robots.answer(robot, tick)
+        column = Column(robots, keys)
+        column.silent.add((3, 8))
+        column.run(self.ticks)
+        waited = column.arrived[3, 9] - column.arrived[3, 8]
+        assert TICK_TIMEOUT_S - 0.2 <= waited < TICK_TIMEOUT_S + 1.5, waited
         summary = self._end_and_summary(robots, process, out, keys, session)
         assert summary["ticks_completed"] == self.ticks
         assert summary["world"]["tick_timeouts"] == {"3": 1}
@@ -230,19 +268,20 @@ class WorldContract:
     def test_a_malformed_command_is_counted_and_dropped(self, world) -> None:
         robots, process, out, keys, session = world
         robots.join(1, 2, 3)
-        for tick in range(self.ticks):
-            for _ in range(N_ROBOTS):
-                robots.next_reading()
-            if tick == 3:
+        column = Column(robots, keys)
+
+        def before_answer(robot: int, tick: int) -> None:
+            if (robot, tick) == (2, 3):
                 robots.answer(2, tick, b"\xc1 not msgpack")
                 robots.answer(2, tick, msgpack.packb({"schema": 1, "tick": tick, "t": 0.0,
                                                       "commands": [[tick, 0.0, "fast", 0]]}))
-            for robot in (1, 2, 3):
-                robots.answer(robot, tick)
-            if tick == 10:
+            if (robot, tick) == (1, 10):
                 status = [json.loads(r.ok.payload.to_bytes())
                           for r in session.get(keys.status(), timeout=2.0) if r.ok]
                 assert status and status[0]["robots"]["2"]["links"]["cmd/2"]["invalid"] == 2
+
+        column.before_answer = before_answer
+        column.run(self.ticks)
         summary = self._end_and_summary(robots, process, out, keys, session)
         assert summary["links"]["cmd/2"]["invalid"] == 2
         assert summary["ticks_completed"] == self.ticks

@@ -31,7 +31,7 @@ def test_bench_quick_writes_positive_figures(tmp_path: Path) -> None:
 
     (row,) = data["lockstep"]
     assert row["n"] == 3
-    for floor in ("floor", "floor_queued", "floor_one_put", "floor_head_ahead"):
+    for floor in ("floor", "floor_queued", "floor_one_put", "floor_pipelined"):
         for key in ("p50_ms", "p99_ms", "mean_ms"):
             assert _positive(row[floor][key]), (floor, key, row[floor])
     assert _positive(row["fleet"]["mean_ms"])

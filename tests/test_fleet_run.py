@@ -108,14 +108,15 @@ def test_distributed_lockstep_matches_a_single_process_computation(paper_run) ->
     assert recorded.keys() == expected.keys()
     worst = max(abs(recorded[k] - expected[k]) for k in expected)
     assert worst < 1e-6, worst
-    # Issue 14: every tick but the last ended in the callback that completed its barrier
-    # (fleet.world.lockstep); the same numbers as a main-thread step, off the hand-off.
+    # Issue 14: every tick ran pipelined down the column (fleet.world.skew: robot n at tick
+    # s - n in step s; N - 1 steps more than ticks, to fill and drain), and every step ended
+    # in the callback that completed it (fleet.world.lockstep): the numbers above are the
+    # same as a barrier tick's, off the hand-off and the column's serial path.
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["ticks_ended_in_callback"] == summary["ticks_completed"] - 1
-    # ... and the head's tick opened as soon as it answered the one before, one hop off the
-    # column's path: the numbers above are the same. (A tick whose barrier the head's
-    # answer completes, on a loaded machine, opens for all at once: not every tick.)
-    assert summary["ticks_opened_ahead_for_head"] > summary["ticks_completed"] // 2
+    ticks, robots = summary["ticks_completed"], len(summary["pairs"]) + 1
+    assert summary["ticks_pipelined"] == ticks == 3000
+    assert summary["pipelined_steps"] == ticks + robots - 1
+    assert summary["ticks_ended_in_callback"] == summary["pipelined_steps"]
 
 
 def test_same_seed_with_noise_gives_identical_errors(tmp_path: Path) -> None:

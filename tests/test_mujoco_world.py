@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 from pathlib import Path
@@ -178,6 +179,12 @@ def test_paper_mujoco_runs_twice_to_identical_csvs(tmp_path: Path) -> None:
     assert outputs[0] == outputs[1]
     rows = read_rows(tmp_path / "a" / "errors.csv")
     assert len(rows) == 2 * 600
+    # Rigid bodies are not separable (they may touch): no tick runs pipelined down the
+    # column; the head's tick opens as soon as it answered the one before (issue 14; on a
+    # loaded machine a tick whose barrier the head's answer completes opens for all).
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["ticks_pipelined"] == 0
+    assert summary["ticks_opened_ahead_for_head"] > summary["ticks_completed"] // 2
     # The column closes in from E ~ 1.5 m in these 6 s (docs/physics.md has the full run).
     assert max(float(r["E"]) for r in rows if float(r["t"]) > 5.9) < 0.3
 

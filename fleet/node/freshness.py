@@ -38,7 +38,10 @@ def ahead_bound(config: ScenarioConfig, lead: bool = False) -> int:
     once every robot answered the previous one, so one tick is the exact bound; but the
     head's next tick opens as soon as the head answered (`fleet.world.lockstep`), so the
     head's follower can hear its leader's `lead` of tick k + 2 before its own reading of
-    k + 1: two ticks for a leader's velocity."""
+    k + 1: two ticks for a leader's velocity. A pipelined column (`fleet.world.skew`) keeps
+    both bounds: in the step where robot j answers k + 1 its leader answers k + 2, so that
+    lead may come before j's reading of k + 1 (two ahead of j's newest, k), and the
+    leader's k + 3 waits for that step to end, which waits for j's answer."""
     if config.clock == "lockstep":
         return 2 if lead else 1
     return math.ceil(REALTIME_S / config.dt)

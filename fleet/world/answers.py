@@ -58,12 +58,16 @@ class Answers:
         # head), that tick, and the robot's answer to it, held until the tick opens.
         self.ahead: dict[int, int] = {}
         self.early: dict[int, Answer] = {}
+        # A step of the pipelined column (`fleet.world.skew`): the tick each robot in it
+        # answers (None in a barrier tick, where every robot answers `tick`).
+        self.expect: dict[int, int] | None = None
+        self.tick_of: Callable[[int], int] = lambda robot: self.tick  # where a robot is
 
     def callback(self, kind: str) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
             with self.lock:
                 robot = self.handle(kind, str(sample.key_expr), sample.payload.to_bytes())
-                if self.pending is not None and self.pending.keys() >= self.active:
+                if self.complete():
                     if self.on_complete is not None:
                         self.on_complete()
                     else:
@@ -74,20 +78,32 @@ class Answers:
 
     def complete(self) -> bool:
         """Whether every robot in the barrier answered the open tick (call under `lock`)."""
-        return self.pending is not None and self.pending.keys() >= self.active
+        return self.pending is not None and self.pending.keys() >= self._barrier()
+
+    def _barrier(self) -> Set[int]:
+        return self.active if self.expect is None else self.active & self.expect.keys()
 
     def missing(self) -> list[int]:
         with self.lock:
-            return sorted(self.active - (self.pending or {}).keys())
+            return sorted(self._barrier() - (self.pending or {}).keys())
 
     def open(self, k: int) -> None:
         """Tick k opens, with the answers to it that came while it was open for one robot
         only (`ahead`)."""
         with self.lock:
-            self.tick = k
+            self.tick, self.expect = k, None
             self.pending = {r: a for r, a in self.early.items() if a.tick == k}
             self.early.clear()
             self.ahead = {r: tick for r, tick in self.ahead.items() if tick > k}
+
+    def open_step(self, expect: dict[int, int]) -> None:
+        """A step of the pipelined column opens: robot r answers its tick `expect[r]`; `tick`
+        is the column's tail (what the status and the events name)."""
+        with self.lock:
+            self.expect, self.pending = expect, {}
+            self.tick = min(expect.values())
+            self.early.clear()
+            self.ahead.clear()
 
     def close(self) -> dict[int, Answer]:
         """The answers of the tick; what arrives from now on is late."""
@@ -110,8 +126,10 @@ class Answers:
             if robot not in self.robot_ids:
                 raise MessageError(key, "key", f"robot {robot} is not in this run")
             msg: Answer = (decode_can if kind == "can" else decode_command)(key, payload)
+            clock = self.ahead.get(robot, self.tick) if self.expect is None \
+                else self.tick_of(robot)
             rule = None if self.guard is None else self.guard.answer_rule(
-                msg, self.ahead.get(robot, self.tick), self.held_tick(robot))
+                msg, clock, self.held_tick(robot))
             if rule is not None:  # issue 15: tick and t against the world's clock
                 raise MessageError(key, "tick/t", rule)
         except MessageError as exc:
@@ -134,12 +152,14 @@ class Answers:
         if isinstance(msg, CanMsg) and msg.tick <= self.tick and self.running:
             # A bus has no ticks: every frame reaches the drivers, even a late one.
             self.frames_in.setdefault(robot, []).append(msg)
+        at = self.tick if self.expect is None else self.tick_of(robot)
         if msg.tick > self.tick and self.ahead.get(robot) == msg.tick:
             self.early[robot] = msg  # its tick opened for this robot alone, so far
-        elif self.pending is None or msg.tick < self.tick:
+        elif self.pending is None or msg.tick < at:
             self.counters.add(link, "late")
             self.stats.bump(self.stats.late_commands, robot)
-        elif msg.tick == self.tick or self.realtime:
+        elif (msg.tick == at and (self.expect is None or robot in self.expect)) \
+                or self.realtime:
             self.pending[robot] = msg
             return robot
         else:

@@ -14,7 +14,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -34,6 +34,10 @@ class WorldKind:
     #: Its sense/actuate may be called from any thread, one at a time: a lockstep tick may
     #: then end in the Zenoh callback that completes its barrier (`fleet.world.lockstep`).
     any_thread: bool = False
+    #: Each robot's motion depends on its own pose and command only (no contact, no shared
+    #: body): robots may then be stepped at different ticks, and a lockstep run pipelined
+    #: down the column (`fleet.world.skew`). Such a world implements `SkewedWorld`.
+    separable: bool = False
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,24 @@ class Sensed:
 
 #: Each robot's applied (v, w) after its physical limits, as arrays in column order.
 Applied = tuple[np.ndarray, np.ndarray]
+
+
+class SkewedWorld(Protocol):
+    """What a `separable` world adds, so that each robot can be at its own tick: robot n
+    steps from its tick to the next while its leader is a tick ahead (`fleet.world.skew`)."""
+
+    def sense_rows(self, rows: np.ndarray, ticks: np.ndarray, leaders: np.ndarray
+                   ) -> tuple[Sensed, tuple[np.ndarray, np.ndarray]]:
+        """The readings of followers `rows` (column indices >= 1), each at its own tick
+        `ticks`, of its leader at that tick, whose pose then was `leaders` (M, 3); and the
+        ground-truth (x_ij, y_ij) of those pairs at those ticks."""
+        ...
+
+    def step_rows(self, rows: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float
+                  ) -> Applied:
+        """Robots `rows` (column indices) move on by dt under (v, w), each from its own
+        tick; the others stay where they are. Returns the applied (v, w) of `rows`."""
+        ...
 
 
 def readings_of(sensed: Sensed, robot_ids: tuple[int, ...], tick: int, t: float

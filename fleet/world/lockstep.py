@@ -18,6 +18,14 @@ for all: the head's lead of k + 1 is at its follower by then, one hop fewer in s
 tick (N + 1 hops become N). Its followers answer each tick with the leads up to that tick
 (`robots.logic`), so the run is the same, number for number.
 
+The column pipelined. With a world whose robots move independently (a kinematic one), the
+clock runs windows of `fleet.world.skew` steps instead of barrier ticks: robot n at tick
+s - n in step s, nobody waiting for anybody within a step. A window opens at a tick where
+every robot is in the barrier and lasts up to the next tick that is not quiet (a process
+fault, a robot's scheduled kill or restart) or the end of the run; there the column has
+drained back to one tick and the barrier clock goes on. A lost robot that is back ends the
+window early (the column drains to its head's tick), so that the barrier readmits it.
+
 Everything the two threads share is under the world's lock (reentrant): the answers, the
 roster, the held commands, the backend, the sensor side's seeded fault streams, the run
 folder, and the main thread's handling of its inbox. Each step is the same calls in the
@@ -36,11 +44,13 @@ from fleet.node.inbox import Inbox
 from fleet.scenario.config import ScenarioConfig
 from fleet.world.answers import Answer, Answers
 from fleet.world.backend import WorldBackend
+from fleet.world.events import EventLog
 from fleet.world.process_faults import ProcessFaults
 from fleet.world.roster import Roster
 from fleet.world.sensing import SensorSide
+from fleet.world.skew import Pipeline
 from fleet.world.summary import WorldStats
-from fleet.world.tick import TickStep
+from fleet.world.tick import HeldCommands, TickStep
 
 if TYPE_CHECKING:  # python-can and cantools only in a run with CAN on (sim_world.driven)
     from fleet.world.can_side import CanSide
@@ -57,6 +67,8 @@ class WorldNode(Protocol):
     faults: ProcessFaults
     roster: Roster
     stats: WorldStats
+    held: HeldCommands
+    events: EventLog
     backend: WorldBackend
     step: TickStep
     inbox: Inbox
@@ -83,6 +95,15 @@ class LockstepClock:
         self.head_sent = -1  # the last tick whose head message went out ahead of the others'
         self.head_ahead = 0  # ticks opened for the head ahead of the others
         self.failure: Exception | None = None  # raised in the callback, re-raised in main
+        self.separable = self.in_callback and node.backend.kind.separable \
+            and len(node.config.robots) >= 2
+        self.skew: Pipeline | None = None  # the open window of the pipelined column
+        self.begin_at: int | None = None  # a window ended here: the main thread opens it
+        self.opened = 0  # ticks and steps opened so far: the main thread waits on a change
+        self.ticks_pipelined = 0
+        self.pipelined_steps = 0
+        schedule = node.faults.schedule
+        self.killed = sorted({f.robot_id for f in schedule.robot_faults if f.robot_id is not None})
 
     # --- the main thread -------------------------------------------------------------------
 
@@ -100,16 +121,20 @@ class LockstepClock:
                 node.answers.on_complete = node.answers.on_answer = None
 
     def _next(self) -> bool:
-        """Wait for the open tick's end; end it here if it is the main thread's. False once
-        the last tick has ended."""
+        """Wait for the open tick's (or step's) end; end it here if it is the main thread's.
+        False once the last tick has ended."""
         node, timeout = self.node, self.node.config.tick_timeout
         with node.lock:
+            begin, self.begin_at = self.begin_at, None
             if self.finished:
                 return False
-            k, deadline = node.answers.tick, self.opened_at + timeout
+            opened, deadline = self.opened, self.opened_at + timeout
+        if begin is not None:  # a window ended at a tick that is not quiet
+            self._begin(begin)
+            return True
 
         def ended_or_ours() -> bool:
-            return self.finished or node.answers.tick != k or self.main_owns \
+            return self.finished or self.opened != opened or self.main_owns \
                 or node.answers.complete()  # complete without a callback: a robot died
 
         in_time = node.wait(ended_or_ours, max(0.0, deadline - time.monotonic()))
@@ -118,14 +143,18 @@ class LockstepClock:
                 raise self.failure
             if self.finished:
                 return False
-            if node.answers.tick != k:  # the callback ended it and opened the next
-                return True
+            if self.opened != opened or self.begin_at is not None:
+                return True  # the callback ended it (and opened the next, or handed it on)
             self.main_owns = True
+            k = node.answers.tick
             if not in_time:
                 missing = node.answers.missing()
                 for robot in missing:
                     node.stats.bump(node.stats.tick_timeouts, robot)
                 log.warning("tick %d: no answer from %s within %g s", k, missing, timeout)
+            if self.skew is not None:
+                self._end_step()
+                return not self.finished
             node.end_tick(node.answers.close(), k * node.config.dt)
             if k + 1 >= node.config.n_ticks:
                 self.finished = True
@@ -141,11 +170,90 @@ class LockstepClock:
         node.answers.open(k)
         node.faults.at(t, self.fault_timeout)
         with node.lock:
-            self._publish(k, t)
+            self._open(k)
+
+    def _open(self, k: int) -> None:
+        """Tick k's process faults are done: open it, or a window of the pipelined column
+        from it."""
+        end = self._window_end(k)
+        if end is None:
+            self._publish(k, k * self.node.config.dt)
+            return
+        node = self.node
+        self.skew = Pipeline(node.config, node.backend, node.held, node.step, node.events,
+                             k, end)
+        node.answers.tick_of = self.skew.tick_of
+        self.ticks_pipelined += end - k
+        self._open_step()
+
+    def _window_could_start(self, k: int) -> bool:
+        """Whether tick k may begin a window: a separable world, every robot in the
+        barrier, and k quiet."""
+        node = self.node
+        return (self.separable and not self.finished and k < node.config.n_ticks
+                and len(node.roster.active) == len(node.config.robots)
+                and not node.roster.lost and self._quiet(k))
+
+    def _quiet(self, k: int) -> bool:
+        t = k * self.node.config.dt
+        schedule = self.node.faults.schedule
+        return self.node.faults.quiet_at(t) and not any(
+            schedule.robot_down(robot, t) for robot in self.killed)
+
+    def _window_end(self, k: int) -> int | None:
+        """The end of a window opening at tick k (the first tick that is not quiet, or the
+        end of the run); None if no window opens there."""
+        if not self._window_could_start(k):
+            return None
+        end, n_ticks = k + 1, self.node.config.n_ticks
+        if self.killed or self.node.faults.schedule.world_faults:
+            while end < n_ticks and self._quiet(end):
+                end += 1
+        else:
+            end = n_ticks
+        return end if end - k >= 2 else None
+
+    def _open_step(self) -> None:
+        """The next step of the open window goes out (under the lock)."""
+        node, skew = self.node, self.skew
+        assert skew is not None
+        expect, sensed, followers = skew.open()
+        self.main_owns = False
+        self.opened += 1
+        self.pipelined_steps += 1
+        self.opened_at = time.monotonic()
+        node.answers.open_step(expect)
+        self.sensors.publish_rows(sensed, followers, expect, node.config.dt,
+                                  node.roster.active)
+
+    def _end_step(self) -> None:
+        """The open step's answers are in (or its time is up): the column moves on; the next
+        step opens, or the window is over and the barrier clock goes on at its end."""
+        node, skew = self.node, self.skew
+        assert skew is not None
+        record = skew.advance(node.answers.close())
+        node.ticks_done = skew.recorded
+        roster = node.roster
+        if any(roster.ready(robot) for robot in roster.lost):
+            skew.drain()  # a lost robot is back: the barrier readmits it (ProcessFaults.at)
+        if not skew.over():
+            self._open_step()
+        else:
+            self.skew = None
+            node.answers.tick_of = lambda robot: node.answers.tick
+            node.answers.tick = skew.end
+            if skew.end >= node.config.n_ticks:
+                self.finished = True
+            else:  # not quiet there: the main thread opens it (a fault may wait)
+                self.begin_at = skew.end
+            self.main_owns = True
+            node.inbox.put("barrier")
+        record()
 
     def _publish(self, k: int, t: float) -> None:
         node = self.node
         self.main_owns = False
+        self.opened += 1
         self.opened_at = time.monotonic()
         self.sensors.publish(node.backend.sense_arrays(k, t), k, t, node.roster.active,
                              head=self.head_sent != k)
@@ -173,7 +281,8 @@ class LockstepClock:
                 and node.answers.running and k + 1 < node.config.n_ticks
                 and self.head_sent <= k and self.head in node.roster.active
                 and node.faults.quiet_at(t_next)
-                and not node.faults.schedule.robot_down(self.head, t_next)):
+                and not node.faults.schedule.robot_down(self.head, t_next)
+                and not self._window_could_start(k + 1)):  # a window sends it itself
             node.answers.ahead[self.head] = self.head_sent = k + 1
             self.sensors.publish_head(k + 1, t_next)
             self.head_ahead += 1
@@ -182,6 +291,18 @@ class LockstepClock:
         """The open tick's barrier is complete (the last answer just came in)."""
         node = self.node
         if self.main_owns or self.finished:
+            return
+        if self.skew is not None:
+            if not node.answers.running:
+                self.main_owns = True
+                node.inbox.put("barrier")
+                return
+            try:
+                self._end_step()
+                self.ended_in_callback += 1
+            except Exception as exc:  # the main thread raises it, as if it had stepped
+                self.failure, self.main_owns = exc, True
+                node.inbox.put("barrier")
             return
         k, dt = node.answers.tick, node.config.dt
         t_next = (k + 1) * dt
@@ -196,7 +317,7 @@ class LockstepClock:
             node.ticks_done = k + 1
             node.answers.open(k + 1)
             node.faults.at(t_next, 0.0)  # quiet: at most a returned robot readmitted
-            self._publish(k + 1, t_next)
+            self._open(k + 1)
             self.ended_in_callback += 1
             record()  # tick k's rows and truth, while the column computes tick k + 1
         except Exception as exc:  # the main thread raises it, as if it had stepped

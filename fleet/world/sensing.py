@@ -4,7 +4,7 @@ its faulty link, one envelope per robot per tick."""
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any
 
 import zenoh
@@ -58,16 +58,34 @@ class SensorSide:
         present = None if sensed.present is None else sensed.present.tolist()
         for n, ((robot, out), l_ij, psi, beta) in enumerate(zip(
                 links, sensed.l.tolist(), sensed.psi.tolist(), sensed.beta.tolist())):
-            reading = None
-            if present is None or present[n]:
-                faults = self.faults.get(robot)
-                if faults is None:
-                    reading = Reading(k, t, l_ij, psi, beta)
-                else:
-                    got = faults.apply((l_ij, psi, beta), t)
-                    if got is not None:
-                        reading = Reading(k, t, max(0.0, got[0]), got[1], got[2])
-            out.send(reading, t, envelope[robot - 1 in active])
+            out.send(self._reading(robot, present is None or present[n], l_ij, psi, beta, k, t),
+                     t, envelope[robot - 1 in active])
+
+    def publish_rows(self, sensed: Sensed | None, followers: Sequence[int],
+                     ticks: Mapping[int, int], dt: float, active: Collection[int]) -> None:
+        """A step of the pipelined column (`fleet.world.skew`): each robot's message of its
+        own tick `ticks[robot]`; `sensed` holds the rows of `followers`, in that order."""
+        if self.head in ticks:
+            self.publish_head(ticks[self.head], ticks[self.head] * dt)
+        if sensed is None:
+            return
+        for robot, l_ij, psi, beta in zip(followers, sensed.l.tolist(), sensed.psi.tolist(),
+                                          sensed.beta.tolist()):
+            k = ticks[robot]
+            t = k * dt
+            self.links[robot].send(self._reading(robot, True, l_ij, psi, beta, k, t), t,
+                                   self._envelope(k, t, robot - 1 in active))
+
+    def _reading(self, robot: int, present: bool, l_ij: float, psi: float, beta: float,
+                 k: int, t: float) -> Reading | None:
+        """A follower's reading of tick k through its sensor faults (None: none read)."""
+        if not present:
+            return None
+        faults = self.faults.get(robot)
+        if faults is None:
+            return Reading(k, t, l_ij, psi, beta)
+        got = faults.apply((l_ij, psi, beta), t)
+        return None if got is None else Reading(k, t, max(0.0, got[0]), got[1], got[2])
 
     def publish_head(self, k: int, t: float) -> None:
         """The head's message of tick k: its tick and time only (it reads no sensor, and has

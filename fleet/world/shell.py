@@ -132,8 +132,8 @@ class WorldNode:
             robot = self.keys.robot_of(key)
         except MessageError:
             return
-        tick = self.answers.tick
-        t = tick * self.config.dt
+        tick = self.answers.tick_of(robot) if robot in self.robot_ids else self.answers.tick
+        t = tick * self.config.dt  # its own tick where the column is pipelined
         if kind == "joined":
             self.roster.joined(robot, t)
         elif self.roster.left(robot, t, tick, self.answers.running):
@@ -252,6 +252,10 @@ class WorldNode:
             clock = self.lockstep
             summary["ticks_ended_in_callback"] = 0 if clock is None else clock.ended_in_callback
             summary["ticks_opened_ahead_for_head"] = 0 if clock is None else clock.head_ahead
+            # ... and how many ran pipelined down the column (fleet.world.skew), in how
+            # many steps.
+            summary["ticks_pipelined"] = 0 if clock is None else clock.ticks_pipelined
+            summary["pipelined_steps"] = 0 if clock is None else clock.pipelined_steps
             summary.update(self.guard.summary(summary["links"]))  # issue 15: data_refused, ...
             self.recorder.write_summary(summary)
             return summary

@@ -97,12 +97,7 @@ class TickStep:
             for envelope in envelopes:
                 self.can.deliver(robot, envelope, t)  # type: ignore[union-attr]
         for robot, msg in pending.items():
-            if not isinstance(msg, CanMsg):
-                self.held.take(robot, msg)
-            if msg.sent is not None:
-                spec = config.robot(robot)
-                sent[robot] = msg.sent
-                ellipses[robot] = ellipse_value(msg.sent[0], msg.sent[1], spec.a, spec.b)
+            self.take_answer(robot, msg, ellipses, sent)
         poses, errors = backend.truth(), backend.formation_errors()  # before the step
         applied = (backend.actuate_arrays(None, None, config.dt) if self.can is not None
                    else backend.actuate_arrays(self.held.v, self.held.w, config.dt))
@@ -117,16 +112,39 @@ class TickStep:
 
         def record() -> None:
             if poses is not None and errors is not None and applied is not None:
-                rows = TickRows.of(poses, applied, errors)  # once, for the CSVs and the truth
-                self.recorder.record_tick(t, rows, ellipses, sent)
-                # One message per tick for observers (recorder, viewer): poses live only
-                # here. Built only while one listens (a put nobody hears is lost anyway):
-                # the tick's end is on the column's critical path.
-                if self.truth.matching_status.matching:
-                    self.truth.put(encode_truth(truth_message(config, tick, t, rows, sent,
-                                                              events or [])))
+                self.record(tick, t, poses, applied, errors, ellipses, sent, events or [])
             else:
                 self.recorder.record_commands(t, sent)  # a world without ground truth
-            if tick % PROGRESS_EVERY == 0 or tick == config.n_ticks - 1:
-                self.tell_launcher({"tick": tick + 1, "ticks": config.n_ticks})
+                self.progress(tick)
         return record
+
+    def record(self, tick: int, t: float, poses: np.ndarray,
+               applied: tuple[np.ndarray, np.ndarray], errors: tuple[np.ndarray, np.ndarray],
+               ellipses: Mapping[int, float], sent: Mapping[int, tuple[float, float]],
+               events: list[str]) -> None:
+        """Tick `tick`'s rows in the run folder and its truth message: the poses at t (N, 3),
+        the applied (v, w), the pairs' (x_ij, y_ij), the ellipse value of each command as
+        sent, the commands as sent."""
+        rows = TickRows.of(poses, applied, errors)  # once, for the CSVs and the truth
+        self.recorder.record_tick(t, rows, ellipses, sent)
+        # One message per tick for observers (recorder, viewer): poses live only here.
+        # Built only while one listens (a put nobody hears is lost anyway): the tick's end
+        # is on the column's critical path.
+        if self.truth.matching_status.matching:
+            self.truth.put(encode_truth(truth_message(self.config, tick, t, rows, sent,
+                                                      events)))
+        self.progress(tick)
+
+    def progress(self, tick: int) -> None:
+        if tick % PROGRESS_EVERY == 0 or tick == self.config.n_ticks - 1:
+            self.tell_launcher({"tick": tick + 1, "ticks": self.config.n_ticks})
+
+    def take_answer(self, robot: int, msg: Answer, ellipses: dict[int, float],
+                    sent: dict[int, tuple[float, float]]) -> None:
+        """A robot's answer: its wheels hold its command; its command as sent is recorded."""
+        if not isinstance(msg, CanMsg):
+            self.held.take(robot, msg)
+        if msg.sent is not None:
+            spec = self.config.robot(robot)
+            sent[robot] = msg.sent
+            ellipses[robot] = ellipse_value(msg.sent[0], msg.sent[1], spec.a, spec.b)

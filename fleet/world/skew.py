@@ -1,0 +1,130 @@
+"""The pipelined column (issue 14): in a lockstep run, each robot at its own tick.
+
+In tick k a follower answers with its leader's command of tick k, so a barrier tick resolves
+down the column one hop per robot, N hops in series. But robot n's reading of tick k needs
+only its own pose and its leader's at k, which depend on nothing after tick k - 1 of the
+two. In a world whose robots move independently (`WorldKind.separable`), robot n can then
+compute tick k while its leader computes k + 1: in step s robot n is at tick s - n. Each
+step is a barrier of its own (every robot taking part answers its own tick), and nobody in
+it waits for anybody: the lead a robot needs was sent in the step before. The run is the
+same, number for number: each robot's readings, noise draws, link faults and commands are
+those of its own ticks, in the same order (the noise of a tick is drawn for all followers
+at once, `sim_world.backend`).
+
+Who takes part in a step: robot n if its tick is behind its leader's (that tick's lead is
+out) and before the window's end. From equal ticks the column fills, the head first and one
+robot more each step, and before the window's end it drains, so that a window begins and
+ends with every robot at one tick; the barrier clock (`fleet.world.lockstep`) takes over
+there: at a process fault, a readmission, the end of the run. A tick is recorded once the
+last robot has left it; until then its rows wait in a ring of N + 2 ticks.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from typing import Protocol
+
+import numpy as np
+
+from fleet.scenario.config import ScenarioConfig
+from fleet.world.answers import Answer
+from fleet.world.backend import Sensed, SkewedWorld, WorldBackend
+from fleet.world.events import EventLog
+from fleet.world.tick import HeldCommands, TickStep
+
+
+class SkewedBackend(SkewedWorld, Protocol):
+    """A separable world: `WorldBackend`'s ground truth with `SkewedWorld`'s rows."""
+
+    def truth(self) -> np.ndarray | None: ...
+
+
+class Pipeline:
+    """One window of the pipelined column, ticks `start` to `end` (exclusive)."""
+
+    def __init__(self, config: ScenarioConfig, backend: WorldBackend, held: HeldCommands,
+                 step: TickStep, events: EventLog, start: int, end: int) -> None:
+        if not backend.kind.separable:
+            raise ValueError(f"{type(backend).__name__} is not separable: its robots cannot "
+                             f"be at different ticks")
+        self.config, self.held, self.step, self.events = config, held, step, events
+        self.world: SkewedBackend = backend  # type: ignore[assignment]
+        self.ids = backend.robot_ids
+        n = len(self.ids)
+        self.size = n + 2  # ticks in flight: the head is at most N - 1 ahead of the tail
+        self.next = np.full(n, start, dtype=np.int64)  # each robot's open or next tick
+        self.start, self.end, self.recorded = start, end, start
+        self.pose = np.zeros((self.size, n, 3))
+        self.v = np.zeros((self.size, n))
+        self.w = np.zeros((self.size, n))
+        self.ex = np.zeros((self.size, n - 1))
+        self.ey = np.zeros((self.size, n - 1))
+        self.ellipses: list[dict[int, float]] = [{} for _ in range(self.size)]
+        self.sent: list[dict[int, tuple[float, float]]] = [{} for _ in range(self.size)]
+        self.rows = np.empty(0, dtype=np.int64)  # the robots (column indices) in the step
+        self.steps = 0
+
+    def tick_of(self, robot: int) -> int:
+        """The tick robot `robot` is at: the one it is asked, or will be asked next."""
+        return int(self.next[self.ids.index(robot)] if robot in self.ids else self.next.min())
+
+    def drain(self) -> None:
+        """End the window as soon as the column has caught up with its head: no robot
+        starts a tick the head has not started yet."""
+        self.end = min(self.end, int(self.next.max()))
+
+    def over(self) -> bool:
+        """Every robot at the window's end: the barrier clock goes on from there."""
+        return bool((self.next >= self.end).all())
+
+    def open(self) -> tuple[dict[int, int], Sensed | None, list[int]]:
+        """The next step: each participant's tick (by robot id), and the readings of the
+        followers among them (column order, robots `followers`)."""
+        nxt = self.next
+        behind = np.ones(len(nxt), dtype=bool)
+        behind[1:] = nxt[1:] < nxt[:-1]
+        self.rows = rows = np.flatnonzero(behind & (nxt < self.end))
+        self.steps += 1
+        expect = {self.ids[n]: int(nxt[n]) for n in rows.tolist()}
+        followers = rows[rows > 0]
+        if not len(followers):
+            return expect, None, []
+        ticks = nxt[followers]
+        # The leader left tick k already (it is behind its leader): its pose at k is kept.
+        leaders = self.pose[ticks % self.size, followers - 1]
+        sensed, (ex, ey) = self.world.sense_rows(followers, ticks, leaders)
+        self.ex[ticks % self.size, followers - 1] = ex
+        self.ey[ticks % self.size, followers - 1] = ey
+        return expect, sensed, [self.ids[n] for n in followers.tolist()]
+
+    def advance(self, pending: Mapping[int, Answer]) -> Callable[[], None]:
+        """The open step ends: the answers taken, each participant moved on by a tick.
+        Returns the recording of the ticks every robot has now left (run it once the next
+        step's readings are out)."""
+        rows, size = self.rows, self.size
+        for robot, msg in pending.items():
+            slot = msg.tick % size
+            self.step.take_answer(robot, msg, self.ellipses[slot], self.sent[slot])
+        slots = self.next[rows] % size
+        poses = self.world.truth()
+        assert poses is not None  # a separable world knows its poses
+        self.pose[slots, rows] = poses[rows]
+        v, w = self.world.step_rows(rows, self.held.v[rows], self.held.w[rows],
+                                    self.config.dt)
+        self.v[slots, rows], self.w[slots, rows] = v, w
+        self.next[rows] += 1
+        done, self.recorded = range(self.recorded, int(self.next.min())), int(self.next.min())
+        now = time.perf_counter()
+        self.step.tick_walls.extend(now for _ in done)
+        # Taken now, as the barrier's step does: what the next step logs is the next tick's.
+        events = [self.events.take() if n == 0 else [] for n in range(len(done))]
+
+        def record() -> None:
+            for tick, logged in zip(done, events):
+                slot = tick % size
+                self.step.record(tick, tick * self.config.dt, self.pose[slot],
+                                 (self.v[slot], self.w[slot]), (self.ex[slot], self.ey[slot]),
+                                 self.ellipses[slot], self.sent[slot], logged)
+                self.ellipses[slot], self.sent[slot] = {}, {}
+        return record

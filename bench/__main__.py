@@ -76,12 +76,12 @@ def machine() -> dict[str, Any]:
 def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: float,
              work: Path, log: Any, baseline: Path | None = None) -> list[dict[str, Any]]:
     """Floor and fleet at each N, interleaved: floor, queued floor, one-put floor, one-put
-    floor with the head's tick opened ahead (the fleet's own pattern), fleet, (the baseline
-    tree's fleet), floor, ..."""
+    floor pipelined (the fleet's own pattern), fleet, (the baseline tree's fleet), floor,
+    ..."""
     floors: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
     queued: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
     one_put: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
-    head_ahead: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
+    pipelined: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
     fleets: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
     befores: dict[int, list[dict[str, Any]]] = {n: [] for n in sizes}
     warmup = max(5, min(50, floor_ticks // 10))
@@ -93,9 +93,9 @@ def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: floa
             queued[n].append(run_floor(n, floor_ticks, warmup=warmup, queued=True))
             log(f"lockstep N={n} rep {rep + 1}/{reps}: floor, one put")
             one_put[n].append(run_floor(n, floor_ticks, warmup=warmup, one_put=True))
-            log(f"lockstep N={n} rep {rep + 1}/{reps}: floor, one put, head ahead")
-            head_ahead[n].append(run_floor(n, floor_ticks, warmup=warmup, one_put=True,
-                                           head_ahead=True))
+            log(f"lockstep N={n} rep {rep + 1}/{reps}: floor, one put, pipelined")
+            pipelined[n].append(run_floor(n, floor_ticks, warmup=warmup, one_put=True,
+                                          pipelined=True))
             log(f"lockstep N={n} rep {rep + 1}/{reps}: fleet")
             fleets[n].append(fleet_lockstep_tick(n, fleet_duration, work))
             if baseline is not None:
@@ -112,7 +112,7 @@ def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: floa
     out = []
     for n in sizes:
         floor, floor_q = floor_stats(floors[n]), floor_stats(queued[n])
-        floor_one, floor_own = floor_stats(one_put[n]), floor_stats(head_ahead[n])
+        floor_one, floor_own = floor_stats(one_put[n]), floor_stats(pipelined[n])
         floor_mean = floor["mean_ms"] / 1e3
         fleet_mean = (sum(r["simulation_s"] for r in fleets[n])
                       / sum(r["ticks"] for r in fleets[n]))
@@ -136,8 +136,8 @@ def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: floa
             "ratio_fleet_over_floor_queued_mean": fleet_mean / (floor_q["mean_ms"] / 1e3),
             "floor_one_put": floor_one,
             "ratio_fleet_over_floor_one_put_mean": fleet_mean / (floor_one["mean_ms"] / 1e3),
-            "floor_head_ahead": floor_own,
-            "ratio_fleet_over_floor_head_ahead_mean": fleet_mean / (floor_own["mean_ms"] / 1e3),
+            "floor_pipelined": floor_own,
+            "ratio_fleet_over_floor_pipelined_mean": fleet_mean / (floor_own["mean_ms"] / 1e3),
             "baseline_mean_ms": None if before_mean is None else 1e3 * before_mean,
             "ratio_baseline_over_floor_mean": (None if before_mean is None
                                                else before_mean / floor_mean),
@@ -281,12 +281,12 @@ def table(results: dict[str, Any]) -> str:
                              + ("" if r.get("ratio_baseline_over_floor_mean") is None else
                                 f", {r['ratio_baseline_over_floor_mean']:.2f}x")
                              for r in results["lockstep"] if "floor_one_put" in r))
-    lines.append("   own-pattern floor (one put, and the head's tick opened as soon as it "
-                 "answered the one before: the fleet's lockstep since issue 14), mean ms / "
+    lines.append("   own-pattern floor (one put, the column pipelined: robot n at tick s - n in "
+                 "step s, the fleet's lockstep in a kinematic world since issue 14), mean ms / "
                  "fleet over it: "
-                 + "; ".join(f"N={r['n']} {r['floor_head_ahead']['mean_ms']:.3f} / "
-                             f"{r['ratio_fleet_over_floor_head_ahead_mean']:.2f}x"
-                             for r in results["lockstep"] if "floor_head_ahead" in r))
+                 + "; ".join(f"N={r['n']} {r['floor_pipelined']['mean_ms']:.3f} / "
+                             f"{r['ratio_fleet_over_floor_pipelined_mean']:.2f}x"
+                             for r in results["lockstep"] if "floor_pipelined" in r))
     if results["cpu_per_tick"]:
         lines += ["", "   CPU per tick, all processes (long run - short run), ms: "
                   + "; ".join(f"N={c['n']} floor {c['floor']['cpu_ms_per_tick']:.2f} "

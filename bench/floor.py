@@ -23,6 +23,10 @@ then ``cmd``).
 the fleet's lockstep pattern since issue 14 (`fleet.world.lockstep`), one hop fewer in
 series per tick.
 
+``--pipelined`` runs the column pipelined (`bench.floor_pipelined`: robot n at tick s - n
+in step s, every robot in a step answering its own tick), the fleet's lockstep pattern in a
+separable world since issue 14 (`fleet.world.skew`); with ``--one-put``.
+
 ``python -m bench.floor world|robot ...`` are the processes; `run_floor` starts them.
 """
 
@@ -276,15 +280,16 @@ def robot_main(prefix: str, n: int, robot: int, endpoint: str, command_bytes: in
 
 
 def run_floor(n: int, ticks: int, warmup: int = 20, timeout: float = 120.0,
-              queued: bool = False, one_put: bool = False, head_ahead: bool = False
-              ) -> dict[str, Any]:
+              queued: bool = False, one_put: bool = False, head_ahead: bool = False,
+              pipelined: bool = False) -> dict[str, Any]:
     """Start the floor's world and N robots as processes, run it, stop them all."""
     prefix = f"bench/floor-{secrets.token_hex(4)}"
     endpoint = f"tcp/127.0.0.1:{free_listen_port()}"  # as fleet run: robots connect early
     sizes = message_sizes()
     common = ["-m", "bench.floor", "--prefix", prefix, "--n", str(n), "--endpoint", endpoint,
               *(["--queued"] if queued else []), *(["--one-put"] if one_put else []),
-              *(["--head-ahead"] if head_ahead else [])]
+              *(["--head-ahead"] if head_ahead else []),
+              *(["--pipelined"] if pipelined else [])]
     procs: list[subprocess.Popen] = []
     try:
         world = start([*common, "world", "--ticks", str(ticks), "--warmup", str(warmup),
@@ -305,6 +310,7 @@ def run_floor(n: int, ticks: int, warmup: int = 20, timeout: float = 120.0,
         result["queued"] = queued
         result["one_put"] = one_put
         result["head_ahead"] = head_ahead
+        result["pipelined"] = pipelined
         return result
     finally:
         stop(procs)
@@ -321,6 +327,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="one publication per robot per tick: the follower hears the cmd")
     p.add_argument("--head-ahead", action="store_true",
                    help="the head's tick opens as soon as it answered the one before")
+    p.add_argument("--pipelined", action="store_true",
+                   help="the column pipelined: robot n at tick s - n in step s")
     sub = p.add_subparsers(dest="role", required=True)
     w = sub.add_parser("world")
     w.add_argument("--ticks", type=int, required=True)
@@ -335,9 +343,15 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     die_with_parent()
     if args.role == "world":
-        result = world_main(args.prefix, args.n, args.ticks, args.warmup, args.endpoint,
-                            args.sensor_bytes, args.sensor_head_bytes, args.queued,
-                            head_ahead=args.head_ahead)
+        if args.pipelined:
+            from bench.floor_pipelined import world_main as pipelined_world
+
+            result = pipelined_world(args.prefix, args.n, args.ticks, args.warmup,
+                                     args.endpoint, args.sensor_bytes, args.sensor_head_bytes)
+        else:
+            result = world_main(args.prefix, args.n, args.ticks, args.warmup, args.endpoint,
+                                args.sensor_bytes, args.sensor_head_bytes, args.queued,
+                                head_ahead=args.head_ahead)
         if not all(math.isfinite(x) and x > 0 for x in result["tick_s"]):
             print("non-positive tick time", file=sys.stderr)
             return 1

@@ -28,8 +28,8 @@ def goals(results: dict[str, Any]) -> list[tuple[str, str, str, str]]:
     shown, worst = _ratios(lock, "ratio_fleet_over_floor_mean")
     rows.append(("lockstep tick, fleet / floor of the two-put pattern", shown, "<= 1.0x",
                  _verdict(worst, 1.0)))
-    shown, worst = _ratios(lock, "ratio_fleet_over_floor_head_ahead_mean")
-    rows.append(("lockstep tick, fleet / floor of its own pattern (one put, head ahead)",
+    shown, worst = _ratios(lock, "ratio_fleet_over_floor_pipelined_mean")
+    rows.append(("lockstep tick, fleet / floor of its own pattern (one put, pipelined)",
                  shown, "<= 1.2x", _verdict(worst, 1.2)))
     col = results.get("column16")
     speed = None if not col else DT_COLUMN16 / col["mean_tick_s"]

@@ -160,5 +160,7 @@ def decode_controller_errors(topic: str, payload: bytes) -> int:
 
 def newest(items: tuple[Any, ...]) -> Any:
     """The item with the largest t (the freshest data), or None."""
+    if len(items) == 1:  # nearly every message: one item, no key function to call
+        return items[0]
     return max(items, key=lambda item: item.t) if items else None
 

@@ -264,7 +264,7 @@ class LockstepClock:
 
     def _answered(self, robot: int) -> None:
         """A robot answered the open tick, and others have yet to."""
-        if robot == self.head:
+        if robot == self.head and self.skew is None:  # a window's steps open on their own
             self._open_head_ahead()
 
     def _open_head_ahead(self) -> None:

@@ -51,6 +51,7 @@ class Pipeline:
         self.config, self.held, self.step, self.events = config, held, step, events
         self.world: SkewedBackend = backend  # type: ignore[assignment]
         self.ids = backend.robot_ids
+        self.index = {robot: n for n, robot in enumerate(self.ids)}
         n = len(self.ids)
         self.size = n + 2  # ticks in flight: the head is at most N - 1 ahead of the tail
         self.next = np.full(n, start, dtype=np.int64)  # each robot's open or next tick
@@ -67,7 +68,8 @@ class Pipeline:
 
     def tick_of(self, robot: int) -> int:
         """The tick robot `robot` is at: the one it is asked, or will be asked next."""
-        return int(self.next[self.ids.index(robot)] if robot in self.ids else self.next.min())
+        n = self.index.get(robot)
+        return int(self.next.min() if n is None else self.next[n])
 
     def drain(self) -> None:
         """End the window as soon as the column has caught up with its head: no robot

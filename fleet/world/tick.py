@@ -77,6 +77,7 @@ class TickStep:
         self.recorder, self.truth, self.events, self.can = recorder, truth, events, can
         self.tell_launcher = tell_launcher
         self.tick_walls: list[float] = []  # perf_counter at the end of every tick
+        self.n_ticks = config.n_ticks  # a property that divides: once, not per tick
 
     def step(self, tick: int, t: float, pending: Mapping[int, Answer],
              frames: Mapping[int, list[CanMsg]]) -> None:
@@ -136,8 +137,8 @@ class TickStep:
         self.progress(tick)
 
     def progress(self, tick: int) -> None:
-        if tick % PROGRESS_EVERY == 0 or tick == self.config.n_ticks - 1:
-            self.tell_launcher({"tick": tick + 1, "ticks": self.config.n_ticks})
+        if tick % PROGRESS_EVERY == 0 or tick == self.n_ticks - 1:
+            self.tell_launcher({"tick": tick + 1, "ticks": self.n_ticks})
 
     def take_answer(self, robot: int, msg: Answer, ellipses: dict[int, float],
                     sent: dict[int, tuple[float, float]]) -> None:

@@ -33,6 +33,7 @@ separable world since issue 14 (`fleet.world.skew`); with ``--one-put``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import queue
@@ -41,6 +42,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import msgpack
@@ -102,16 +104,55 @@ def _wait_for(predicate: Any, timeout: float, what: str) -> None:
         time.sleep(0.005)
 
 
+@contextlib.contextmanager
+def hub(prefix: str, n: int, endpoint: str, on_cmd: Any
+        ) -> Iterator[tuple[list[Any], Any, float]]:
+    """The floor world's session: the robots' commands to `on_cmd` (a Zenoh callback), one
+    sensor publisher per robot and the control publisher. Yields (sensor publishers,
+    control, start-up s) once every robot is alive and its sensor publisher matched."""
+    import zenoh
+
+    lock = threading.Lock()
+    alive: set[str] = set()
+
+    def on_alive(sample: zenoh.Sample) -> None:
+        with lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                alive.add(str(sample.key_expr))
+            else:
+                alive.discard(str(sample.key_expr))
+
+    with zenoh.open(_zenoh_config(endpoint, None)) as session, \
+            session.declare_subscriber(f"{prefix}/robot/*/cmd", on_cmd), \
+            session.liveliness().declare_subscriber(f"{prefix}/alive/robot/*", on_alive,
+                                                    history=True), \
+            session.declare_publisher(f"{prefix}/world/control") as control:
+        sensor_pubs = [session.declare_publisher(f"{prefix}/world/sensor/{j}")
+                       for j in range(1, n + 1)]
+        try:
+            t_startup = time.perf_counter()
+            _wait_for(lambda: len(alive) >= n and all(p.matching_status.matching
+                                                      for p in sensor_pubs),
+                      STARTUP_TIMEOUT_S, "robots not alive")
+            yield sensor_pubs, control, time.perf_counter() - t_startup
+        finally:
+            for pub in sensor_pubs:
+                pub.undeclare()
+
+
+def end_run(control: Any, total: int) -> None:
+    """The world's `end`, and time for it to leave before the session closes."""
+    control.put(msgpack.packb({"schema": 1, "kind": "end", "tick": total - 1}))
+    time.sleep(0.05)
+
+
 def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
                sensor_bytes: int, head_sensor_bytes: int, queued: bool = False,
                dt: float = 0.01, head_ahead: bool = False) -> dict[str, Any]:
     """The hub: runs `warmup + ticks` lockstep ticks; returns the measured tick times."""
-    import zenoh
-
     total = warmup + ticks
     lock = threading.Lock()
     done = threading.Event()
-    alive: set[str] = set()
     state = {"tick": -1, "count": 0, "t0": 0.0}
     ends: list[float] = [0.0] * total
     starts: list[float] = [0.0] * total
@@ -156,40 +197,18 @@ def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
             else:
                 done.set()
 
-    def on_alive(sample: zenoh.Sample) -> None:
+    with hub(prefix, n, endpoint, _callback(on_cmd, inbox, key=True)) as (sensors, control,
+                                                                    startup):
+        sensor_pubs.extend(sensors)
         with lock:
-            if sample.kind == zenoh.SampleKind.PUT:
-                alive.add(str(sample.key_expr))
-            else:
-                alive.discard(str(sample.key_expr))
-
-    with zenoh.open(_zenoh_config(endpoint, None)) as session, \
-            session.declare_subscriber(f"{prefix}/robot/*/cmd",
-                                       _callback(on_cmd, inbox, key=True)), \
-            session.liveliness().declare_subscriber(f"{prefix}/alive/robot/*", on_alive,
-                                                    history=True), \
-            session.declare_publisher(f"{prefix}/world/control") as control:
-        for j in range(1, n + 1):
-            sensor_pubs.append(session.declare_publisher(f"{prefix}/world/sensor/{j}"))
-        try:
-            t_startup = time.perf_counter()
-            _wait_for(lambda: len(alive) >= n and all(p.matching_status.matching
-                                                      for p in sensor_pubs),
-                      STARTUP_TIMEOUT_S, "robots not alive")
-            startup = time.perf_counter() - t_startup
-            with lock:
-                begin(0)
-            last, last_tick = time.monotonic(), 0
-            while not _serve(inbox, done, 0.05):
-                if state["tick"] != last_tick:
-                    last, last_tick = time.monotonic(), int(state["tick"])
-                elif time.monotonic() - last > STALL_TIMEOUT_S:
-                    raise TimeoutError(f"tick {last_tick} stalled for {STALL_TIMEOUT_S:g} s")
-            control.put(msgpack.packb({"schema": 1, "kind": "end", "tick": total - 1}))
-            time.sleep(0.05)  # let the end message leave before the session closes
-        finally:
-            for pub in sensor_pubs:
-                pub.undeclare()
+            begin(0)
+        last, last_tick = time.monotonic(), 0
+        while not _serve(inbox, done, 0.05):
+            if state["tick"] != last_tick:
+                last, last_tick = time.monotonic(), int(state["tick"])
+            elif time.monotonic() - last > STALL_TIMEOUT_S:
+                raise TimeoutError(f"tick {last_tick} stalled for {STALL_TIMEOUT_S:g} s")
+        end_run(control, total)
     per_tick = [ends[k] - starts[k] for k in range(warmup, total)]
     return {"n": n, "ticks": ticks, "warmup": warmup, "startup_s": startup,
             "tick_s": per_tick, "elapsed_s": ends[total - 1] - starts[warmup]}

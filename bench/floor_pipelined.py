@@ -18,19 +18,16 @@ from typing import Any
 
 import msgpack
 
-from bench.floor import STALL_TIMEOUT_S, STARTUP_TIMEOUT_S, _callback, _wait_for, _zenoh_config
+from bench.floor import STALL_TIMEOUT_S, _callback, end_run, hub
 from bench.floor_payloads import sensor_payload
 
 
 def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
                sensor_bytes: int, head_sensor_bytes: int, dt: float = 0.01
                ) -> dict[str, Any]:
-    import zenoh
-
     total = warmup + ticks
     lock = threading.Lock()
     done = threading.Event()
-    alive: set[str] = set()
     nxt = [0] * n  # each robot's open or next tick
     step: dict[int, int] = {}  # the open step: robot index -> its tick
     state = {"answered": 0, "t_warm": 0.0, "t_end": 0.0, "steps": 0, "progress": 0.0}
@@ -67,38 +64,15 @@ def world_main(prefix: str, n: int, ticks: int, warmup: int, endpoint: str,
                 return
             open_step()
 
-    def on_alive(sample: zenoh.Sample) -> None:
+    with hub(prefix, n, endpoint, _callback(on_cmd, None, key=True)) as (sensors, control,
+                                                                   startup):
+        sensor_pubs.extend(sensors)
         with lock:
-            if sample.kind == zenoh.SampleKind.PUT:
-                alive.add(str(sample.key_expr))
-            else:
-                alive.discard(str(sample.key_expr))
-
-    with zenoh.open(_zenoh_config(endpoint, None)) as session, \
-            session.declare_subscriber(f"{prefix}/robot/*/cmd",
-                                       _callback(on_cmd, None, key=True)), \
-            session.liveliness().declare_subscriber(f"{prefix}/alive/robot/*", on_alive,
-                                                    history=True), \
-            session.declare_publisher(f"{prefix}/world/control") as control:
-        for j in range(1, n + 1):
-            sensor_pubs.append(session.declare_publisher(f"{prefix}/world/sensor/{j}"))
-        try:
-            t_startup = time.perf_counter()
-            _wait_for(lambda: len(alive) >= n and all(p.matching_status.matching
-                                                      for p in sensor_pubs),
-                      STARTUP_TIMEOUT_S, "robots not alive")
-            startup = time.perf_counter() - t_startup
-            with lock:
-                open_step()
-            while not done.wait(0.05):
-                if time.monotonic() - state["progress"] > STALL_TIMEOUT_S:
-                    raise TimeoutError(f"step {state['steps']} stalled for "
-                                       f"{STALL_TIMEOUT_S:g} s")
-            control.put(msgpack.packb({"schema": 1, "kind": "end", "tick": total - 1}))
-            time.sleep(0.05)  # let the end message leave before the session closes
-        finally:
-            for pub in sensor_pubs:
-                pub.undeclare()
+            open_step()
+        while not done.wait(0.05):
+            if time.monotonic() - state["progress"] > STALL_TIMEOUT_S:
+                raise TimeoutError(f"step {state['steps']} stalled for {STALL_TIMEOUT_S:g} s")
+        end_run(control, total)
     elapsed = state["t_end"] - state["t_warm"]
     # One figure per tick (the mean): ticks overlap, so no tick has a time of its own.
     return {"n": n, "ticks": ticks, "warmup": warmup, "startup_s": startup,

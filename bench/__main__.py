@@ -146,6 +146,19 @@ def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: floa
     return out
 
 
+def column16(work: Path, runs: int = 3) -> dict[str, Any]:
+    """The goal's 16-robot column as a user runs it (the scenario's default topology, `auto`:
+    a chain in lockstep above 10 robots), over `runs` runs: one 500-tick run moves by 25 %
+    from run to run on this machine."""
+    each = [fleet_lockstep_tick(16, 5.0, work, topology="auto") for _ in range(runs)]
+    ticks = sum(r["ticks"] for r in each)
+    simulation = sum(r["simulation_s"] for r in each)
+    return {"n": 16, "topology": "auto", "runs": len(each), "ticks": ticks,
+            "simulation_s": simulation, "mean_tick_s": simulation / ticks,
+            "mean_tick_s_each": [r["mean_tick_s"] for r in each],
+            "tick_timeouts": sum(r["tick_timeouts"] for r in each)}
+
+
 def _median_of(runs: list[dict[str, Any]], key: str) -> float | None:
     values = [r[key] for r in runs if r.get(key) is not None]
     return 1e3 * statistics.median(values) if values else None
@@ -195,8 +208,8 @@ def run_all(quick: bool, work: Path, log: Any, baseline: Path | None = None
         results["lockstep"] = lockstep([3, 10, 20], reps=2, floor_ticks=1000,
                                        fleet_duration=5.0, work=work, log=log,
                                        baseline=baseline)
-        log("lockstep, 16-robot column")
-        results["column16"] = fleet_lockstep_tick(16, 5.0, work)
+        log("lockstep, 16-robot column, the default topology, 3 runs")
+        results["column16"] = column16(work)
         results["topologies"] = compare_topologies(16, 2, 5.0, work, log)
     results["cpu_per_tick"] = ([] if quick else
                                [cpu_per_tick(3, work, log, 200, 3000),

@@ -115,12 +115,14 @@ def fleet_lockstep_tick(n: int, duration: float, work: Path, timeout: float = 30
     """The fleet's mean lockstep tick at N robots: wall_time_s.simulation / ticks.
 
     Peers by default, as the floor is (the same topology on both sides of the ratio);
-    `topology` (mesh, router, chain) runs that one instead (`fleet run --topology`).
+    `topology` (mesh, router, chain) runs that one instead (`fleet run --topology`), and
+    "auto" the scenario's default (`zenoh.topology: auto`).
     """
     tag = f"n{n}-{time.monotonic_ns()}"
     config = write_column_config(work / f"{tag}.yaml", n, duration=duration,
                                  zenoh_mode="peer" if topology is None else "auto")
-    extra = ["--no-figures", *(() if topology is None else ("--topology", topology))]
+    named = topology is not None and topology != "auto"
+    extra = ["--no-figures", *(("--topology", topology) if named else ())]
     wall, summary = run_fleet_cli(config, work / tag, extra, timeout, root)
     ticks = summary["ticks_completed"]
     if summary["outcome"] != "completed" or ticks <= 0:

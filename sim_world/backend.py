@@ -18,6 +18,7 @@ from sim_world.kinematics import (
     errors_from_measurements,
     formation_errors_truth,
     noise_draws,
+    relative_between,
     relative_measurements,
     saturate_to_ellipse,
     unicycle_step,
@@ -87,9 +88,11 @@ class SimWorld(DrivenWorld, WorldBackend):
     def sense_rows(self, rows: np.ndarray, ticks: np.ndarray, leaders: np.ndarray
                    ) -> tuple[Sensed, tuple[np.ndarray, np.ndarray]]:
         m = len(rows)
-        pairs = np.concatenate([leaders, self.poses[rows]])
-        true = relative_measurements(pairs, slice(0, m), slice(m, 2 * m))
-        errors = errors_from_measurements(true[0], true[1], self._d[rows - 1])
+        every = m == len(self.robot_ids) - 1  # every follower: slices, no gathers
+        true = relative_between(leaders, self.poses[self.followers] if every
+                                else self.poses[rows])
+        errors = errors_from_measurements(true[0], true[1], self._d if every
+                                          else self._d[rows - 1])
         if not self.noisy:
             return Sensed(*true), errors
         draws = np.array([self._noise(k)[n - 1] for n, k in zip(rows.tolist(), ticks.tolist())])
@@ -100,6 +103,8 @@ class SimWorld(DrivenWorld, WorldBackend):
 
     def step_rows(self, rows: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float
                   ) -> Applied:
+        if len(rows) == len(self.robot_ids):  # every robot: the whole-array step
+            return self.actuate_arrays(v, w, dt)
         v_out, w_out, cut = saturate_to_ellipse(v, w, self.a[rows], self.b[rows])
         self.saturation_counts[rows] += cut
         poses = self.poses.copy()  # a new array: `formation_errors` keys its cache on it

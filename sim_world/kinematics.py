@@ -41,7 +41,13 @@ def relative_measurements(
     l: distance between centres; psi: bearing of the leader's centre from the follower's
     heading; beta = theta_i - theta_j. Both angles wrapped to [-pi, pi).
     """
-    lead, foll = poses[leaders], poses[followers]
+    return relative_between(poses[leaders], poses[followers])
+
+
+def relative_between(lead: np.ndarray, foll: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`relative_measurements` of leader poses `lead` and follower poses `foll`, (M, 3) each,
+    row by row."""
     dx = lead[:, 0] - foll[:, 0]
     dy = lead[:, 1] - foll[:, 1]
     l_ij = np.hypot(dx, dy)

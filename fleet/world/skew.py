@@ -64,6 +64,7 @@ class Pipeline:
         self.ellipses: list[dict[int, float]] = [{} for _ in range(self.size)]
         self.sent: list[dict[int, tuple[float, float]]] = [{} for _ in range(self.size)]
         self.rows = np.empty(0, dtype=np.int64)  # the robots (column indices) in the step
+        self.every = np.arange(n)
         self.steps = 0
 
     def tick_of(self, robot: int) -> int:
@@ -83,22 +84,25 @@ class Pipeline:
     def open(self) -> tuple[dict[int, int], Sensed | None, list[int]]:
         """The next step: each participant's tick (by robot id), and the readings of the
         followers among them (column order, robots `followers`)."""
-        nxt = self.next
-        behind = np.ones(len(nxt), dtype=bool)
-        behind[1:] = nxt[1:] < nxt[:-1]
-        self.rows = rows = np.flatnonzero(behind & (nxt < self.end))
+        ticks_now = self.next.tolist()
+        # Python ints, not numpy: a column is short, and this runs once per step.
+        rows_list = [n for n, k in enumerate(ticks_now) if k < self.end
+                     and (n == 0 or k < ticks_now[n - 1])]
+        self.rows = rows = self.every if len(rows_list) == len(ticks_now) \
+            else np.array(rows_list, dtype=np.int64)
         self.steps += 1
-        expect = {self.ids[n]: int(nxt[n]) for n in rows.tolist()}
-        followers = rows[rows > 0]
+        expect = {self.ids[n]: ticks_now[n] for n in rows_list}
+        followers = rows[1:] if rows_list[:1] == [0] else rows
         if not len(followers):
             return expect, None, []
-        ticks = nxt[followers]
+        ticks = self.next[followers]
+        slots = ticks % self.size
         # The leader left tick k already (it is behind its leader): its pose at k is kept.
-        leaders = self.pose[ticks % self.size, followers - 1]
+        leaders = self.pose[slots, followers - 1]
         sensed, (ex, ey) = self.world.sense_rows(followers, ticks, leaders)
-        self.ex[ticks % self.size, followers - 1] = ex
-        self.ey[ticks % self.size, followers - 1] = ey
-        return expect, sensed, [self.ids[n] for n in followers.tolist()]
+        self.ex[slots, followers - 1] = ex
+        self.ey[slots, followers - 1] = ey
+        return expect, sensed, [self.ids[n] for n in rows_list if n > 0]
 
     def advance(self, pending: Mapping[int, Answer]) -> Callable[[], None]:
         """The open step ends: the answers taken, each participant moved on by a tick.
@@ -108,19 +112,27 @@ class Pipeline:
         for robot, msg in pending.items():
             slot = msg.tick % size
             self.step.take_answer(robot, msg, self.ellipses[slot], self.sent[slot])
-        slots = self.next[rows] % size
+        every = rows is self.every
+        slots = (self.next if every else self.next[rows]) % size
         poses = self.world.truth()
         assert poses is not None  # a separable world knows its poses
-        self.pose[slots, rows] = poses[rows]
-        v, w = self.world.step_rows(rows, self.held.v[rows], self.held.w[rows],
+        self.pose[slots, rows] = poses if every else poses[rows]
+        v, w = self.world.step_rows(rows, self.held.v if every else self.held.v[rows],
+                                    self.held.w if every else self.held.w[rows],
                                     self.config.dt)
         self.v[slots, rows], self.w[slots, rows] = v, w
-        self.next[rows] += 1
-        done, self.recorded = range(self.recorded, int(self.next.min())), int(self.next.min())
-        now = time.perf_counter()
-        self.step.tick_walls.extend(now for _ in done)
-        # Taken now, as the barrier's step does: what the next step logs is the next tick's.
-        events = [self.events.take() if n == 0 else [] for n in range(len(done))]
+        if every:
+            self.next += 1
+        else:
+            self.next[rows] += 1
+        tail = int(self.next.min())
+        done, self.recorded = range(self.recorded, tail), tail
+        events: list[list[str]] = []
+        if done:
+            self.step.tick_walls.extend([time.perf_counter()] * len(done))
+            # Taken now, as the barrier's step does: what the next step logs is the next
+            # tick's.
+            events = [self.events.take(), *([] for _ in done[1:])]
 
         def record() -> None:
             for tick, logged in zip(done, events):

@@ -22,6 +22,7 @@ from typing import Any
 
 from bench.costs import robot_hop_us, thread_handoff_us, world_record_us
 from bench.fleet_runs import (
+    column16,
     compare_topologies,
     fleet_lockstep_tick,
     paper_end_to_end,
@@ -144,19 +145,6 @@ def lockstep(sizes: list[int], reps: int, floor_ticks: int, fleet_duration: floa
             "ratio_per_pair": paired,
         })
     return out
-
-
-def column16(work: Path, runs: int = 3) -> dict[str, Any]:
-    """The goal's 16-robot column as a user runs it (the scenario's default topology, `auto`:
-    a chain in lockstep above 10 robots), over `runs` runs: one 500-tick run moves by 25 %
-    from run to run on this machine."""
-    each = [fleet_lockstep_tick(16, 5.0, work, topology="auto") for _ in range(runs)]
-    ticks = sum(r["ticks"] for r in each)
-    simulation = sum(r["simulation_s"] for r in each)
-    return {"n": 16, "topology": "auto", "runs": len(each), "ticks": ticks,
-            "simulation_s": simulation, "mean_tick_s": simulation / ticks,
-            "mean_tick_s_each": [r["mean_tick_s"] for r in each],
-            "tick_timeouts": sum(r["tick_timeouts"] for r in each)}
 
 
 def _median_of(runs: list[dict[str, Any]], key: str) -> float | None:

@@ -61,7 +61,8 @@ class Answers:
         # A step of the pipelined column (`fleet.world.skew`): the tick each robot in it
         # answers (None in a barrier tick, where every robot answers `tick`).
         self.expect: dict[int, int] | None = None
-        self.tick_of: Callable[[int], int] = lambda robot: self.tick  # where a robot is
+        # In a window of the pipelined column: each robot's own tick (`Pipeline.tick_of`).
+        self.pipelined: Callable[[int], int] | None = None
 
     def callback(self, kind: str) -> Callable[[zenoh.Sample], None]:
         def on_sample(sample: zenoh.Sample) -> None:
@@ -75,6 +76,10 @@ class Answers:
                 elif robot is not None and self.on_answer is not None:
                     self.on_answer(robot)
         return on_sample
+
+    def tick_of(self, robot: int) -> int:
+        """The tick a robot is at: the open tick, or in a pipelined window its own."""
+        return self.tick if self.pipelined is None else self.pipelined(robot)
 
     def complete(self) -> bool:
         """Whether every robot in the barrier answered the open tick (call under `lock`)."""
@@ -126,10 +131,9 @@ class Answers:
             if robot not in self.robot_ids:
                 raise MessageError(key, "key", f"robot {robot} is not in this run")
             msg: Answer = (decode_can if kind == "can" else decode_command)(key, payload)
-            clock = self.ahead.get(robot, self.tick) if self.expect is None \
-                else self.tick_of(robot)
+            at = self.tick if self.expect is None else self.tick_of(robot)
             rule = None if self.guard is None else self.guard.answer_rule(
-                msg, clock, self.held_tick(robot))
+                msg, self.ahead.get(robot, at), self.held_tick(robot))
             if rule is not None:  # issue 15: tick and t against the world's clock
                 raise MessageError(key, "tick/t", rule)
         except MessageError as exc:
@@ -152,7 +156,6 @@ class Answers:
         if isinstance(msg, CanMsg) and msg.tick <= self.tick and self.running:
             # A bus has no ticks: every frame reaches the drivers, even a late one.
             self.frames_in.setdefault(robot, []).append(msg)
-        at = self.tick if self.expect is None else self.tick_of(robot)
         if msg.tick > self.tick and self.ahead.get(robot) == msg.tick:
             self.early[robot] = msg  # its tick opened for this robot alone, so far
         elif self.pending is None or msg.tick < at:

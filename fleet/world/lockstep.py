@@ -182,7 +182,7 @@ class LockstepClock:
         node = self.node
         self.skew = Pipeline(node.config, node.backend, node.held, node.step, node.events,
                              k, end)
-        node.answers.tick_of = self.skew.tick_of
+        node.answers.pipelined = self.skew.tick_of
         self.ticks_pipelined += end - k
         self._open_step()
 
@@ -240,7 +240,7 @@ class LockstepClock:
             self._open_step()
         else:
             self.skew = None
-            node.answers.tick_of = lambda robot: node.answers.tick
+            node.answers.pipelined = None
             node.answers.tick = skew.end
             if skew.end >= node.config.n_ticks:
                 self.finished = True

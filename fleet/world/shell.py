@@ -132,7 +132,7 @@ class WorldNode:
             robot = self.keys.robot_of(key)
         except MessageError:
             return
-        tick = self.answers.tick_of(robot) if robot in self.robot_ids else self.answers.tick
+        tick = self.answers.tick_of(robot)
         t = tick * self.config.dt  # its own tick where the column is pipelined
         if kind == "joined":
             self.roster.joined(robot, t)

@@ -55,7 +55,7 @@ class Pipeline:
         n = len(self.ids)
         self.size = n + 2  # ticks in flight: the head is at most N - 1 ahead of the tail
         self.next = np.full(n, start, dtype=np.int64)  # each robot's open or next tick
-        self.start, self.end, self.recorded = start, end, start
+        self.end, self.recorded = end, start
         self.pose = np.zeros((self.size, n, 3))
         self.v = np.zeros((self.size, n))
         self.w = np.zeros((self.size, n))
@@ -65,7 +65,6 @@ class Pipeline:
         self.sent: list[dict[int, tuple[float, float]]] = [{} for _ in range(self.size)]
         self.rows = np.empty(0, dtype=np.int64)  # the robots (column indices) in the step
         self.every = np.arange(n)
-        self.steps = 0
 
     def tick_of(self, robot: int) -> int:
         """The tick robot `robot` is at: the one it is asked, or will be asked next."""
@@ -90,7 +89,6 @@ class Pipeline:
                      and (n == 0 or k < ticks_now[n - 1])]
         self.rows = rows = self.every if len(rows_list) == len(ticks_now) \
             else np.array(rows_list, dtype=np.int64)
-        self.steps += 1
         expect = {self.ids[n]: ticks_now[n] for n in rows_list}
         followers = rows[1:] if rows_list[:1] == [0] else rows
         if not len(followers):

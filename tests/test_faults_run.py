@@ -114,6 +114,9 @@ def test_robot_2_killed_at_10_s_and_restarted_at_12_s_reconverges(tmp_path: Path
     assert all(states[round(k * 0.01, 6)] == (0.0, 0.0) for k in range(1000, 1200))
     summary = json.loads((out / "summary.json").read_text())
     assert all(p["final_E"] < 1e-3 for p in summary["pairs"].values())
+    # Issue 14: the column ran pipelined before the kill and after the restart, in barrier
+    # ticks over the 2 s (200 ticks) the robot was down: the rows above are of both.
+    assert summary["ticks_completed"] - summary["ticks_pipelined"] == 200
     errors = [r for r in read_rows(out / "errors.csv") if r["follower"] == "2"]
     e_gap = max(float(r["E"]) for r in errors if 10.0 <= float(r["t"]) < 12.0)
     e_before = float(next(r["E"] for r in errors if float(r["t"]) >= 9.99))

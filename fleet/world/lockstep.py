@@ -95,8 +95,7 @@ class LockstepClock:
         self.head_sent = -1  # the last tick whose head message went out ahead of the others'
         self.head_ahead = 0  # ticks opened for the head ahead of the others
         self.failure: Exception | None = None  # raised in the callback, re-raised in main
-        self.separable = self.in_callback and node.backend.kind.separable \
-            and len(node.config.robots) >= 2
+        self.separable = self.in_callback and node.backend.kind.separable
         self.skew: Pipeline | None = None  # the open window of the pipelined column
         self.begin_at: int | None = None  # a window ended here: the main thread opens it
         self.opened = 0  # ticks and steps opened so far: the main thread waits on a change

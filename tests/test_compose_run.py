@@ -177,6 +177,30 @@ def _claimed_ids(p: Project, container: str) -> list[int]:
             if "robot id " in line and "claim key" in line]
 
 
+def _exit_code(p: Project, container: str, states: Path, timeout: float = 600.0,
+               stalled: float = 120.0) -> int:
+    """The container's exit code, once it has exited: polled, and a run whose states.csv stops
+    growing for `stalled` s fails then, with the log and every thread's stack (SIGUSR1)."""
+    deadline = time.monotonic() + timeout
+    last, moved = _last_t(states), time.monotonic()
+    while True:
+        state = p.podman("inspect", "--format", "{{.State.Status}} {{.State.ExitCode}}",
+                         container).stdout.split()
+        if state and state[0] in ("exited", "stopped"):
+            return int(state[1])
+        now = time.monotonic()
+        t = _last_t(states)
+        if t != last:
+            last, moved = t, now
+        if now > deadline or now - moved > stalled:
+            p.podman("kill", "--signal", "USR1", container)  # its threads' stacks to its log
+            time.sleep(2.0)
+            pytest.fail(f"{container}: {state} after {timeout - deadline + now:.0f} s, "
+                        f"states.csv at t = {t} s for {now - moved:.0f} s; its log:\n"
+                        f"{p.podman('logs', '--tail', '150', container).stderr[-12000:]}")
+        time.sleep(1.0)
+
+
 def test_a_killed_robot_container_comes_back_with_its_id_and_the_column_reconverges(
         image: None, project) -> None:
     p: Project = project(ROBOTS="10", SCENARIO="configs/column10.yaml", RUN_ID="column10")
@@ -194,9 +218,12 @@ def test_a_killed_robot_container_comes_back_with_its_id_and_the_column_reconver
     victim = by_id[5]
     assert p.podman("kill", victim).returncode == 0
     killed_at = _last_t(out / "states.csv")
+    # `podman kill` returns once the signal is sent, and `podman start` of a container
+    # still running does nothing.
+    assert _exit_code(p, victim, out / "states.csv", timeout=60.0) == 137
     assert p.podman("start", victim).returncode == 0
-    status = p.podman("wait", world, timeout=600)
-    assert status.stdout.strip() == "0", p.podman("logs", world).stderr[-3000:]
+    status = _exit_code(p, world, out / "states.csv")
+    assert status == 0, p.podman("logs", world).stderr[-3000:]
 
     assert _claimed_ids(p, victim) == [5, 5]  # claimed again with its host name: same id
     summary = json.loads((out / "summary.json").read_text())

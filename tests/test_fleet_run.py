@@ -14,8 +14,10 @@ import pytest
 import yaml
 from fleet_helpers import (
     PAPER,
+    ROOT,
     children_of,
     errors_by_tick,
+    fleet_cmd,
     is_running,
     kill_all,
     read_rows,
@@ -25,6 +27,8 @@ from fleet_helpers import (
     wait_for_ticks,
     wait_until,
 )
+
+from fleet.node.session import free_loopback_port
 
 
 @pytest.fixture(scope="module")
@@ -158,6 +162,32 @@ def test_ctrl_c_stops_every_process_and_keeps_the_csvs(tmp_path: Path) -> None:
     assert len(read_rows(out / "errors.csv")) > 50
     summary = json.loads((out / "summary.json").read_text())
     assert summary["outcome"] == "stopped"
+
+
+def test_sigusr1_prints_every_thread_of_a_waiting_world_which_goes_on(tmp_path: Path) -> None:
+    """What a stuck process is doing, for a bug report: its stacks, and it is not stopped."""
+    port = free_loopback_port()
+    world = subprocess.Popen(fleet_cmd("world", str(PAPER), "--out", str(tmp_path / "w"),
+                                       "--run-id", f"usr1{port}", "--listen",
+                                       f"tcp/127.0.0.1:{port}", "--startup-timeout", "60"),
+                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                             text=True)
+    try:
+        assert world.stderr is not None
+        line = ""
+        deadline = time.monotonic() + 30
+        while "waiting for robots" not in line:  # bounded by the world's own start-up
+            assert time.monotonic() < deadline and world.poll() is None, line
+            line = world.stderr.readline()
+        world.send_signal(signal.SIGUSR1)
+        dump = [world.stderr.readline() for _ in range(3)]
+        assert any("most recent call first" in d for d in dump), dump
+        time.sleep(0.5)
+        assert world.poll() is None  # still waiting for its robots
+        world.send_signal(signal.SIGTERM)
+        world.wait(timeout=10)
+    finally:
+        kill_all([world.pid])
 
 
 def test_a_killed_robot_fails_the_run_which_goes_on_without_it(tmp_path: Path) -> None:

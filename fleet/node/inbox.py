@@ -8,11 +8,12 @@ safe from a signal handler and from Zenoh's callback threads alike.
 from __future__ import annotations
 
 import queue
-import signal
 import time
 from collections.abc import Callable
 
 import zenoh
+
+from fleet.node.stop import install_stop_handlers
 
 Item = tuple[str, str, bytes]
 
@@ -50,12 +51,8 @@ class Inbox:
         return callback
 
     def stop_on_signals(self) -> None:
-        """SIGINT/SIGTERM become a ("stop", signal name) item."""
-        def handler(signum: int, _frame: object) -> None:
-            self.queue.put(("stop", signal.Signals(signum).name, b""))
-
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, handler)
+        """SIGINT/SIGTERM become a ("stop", signal name) item (`fleet.node.stop`)."""
+        install_stop_handlers(lambda name: self.queue.put(("stop", name, b"")))
 
     def await_matches(self, wanted: set[str], timeout: float, who: str) -> None:
         """Until every name in `wanted` is matched (`matching`/`tokens` items), bounded:

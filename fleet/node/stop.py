@@ -1,7 +1,10 @@
-"""Stop on SIGINT/SIGTERM: the one way a fleet process hears that it should end."""
+"""Stop on SIGINT/SIGTERM: the one way a fleet process hears that it should end. And
+SIGUSR1: every thread's stack to stderr, the process going on (what a stuck world or robot
+is doing, for a bug report: `kill -USR1 <pid>`, `podman kill --signal USR1 <container>`)."""
 
 from __future__ import annotations
 
+import faulthandler
 import signal
 import threading
 from collections.abc import Callable, Sequence
@@ -19,6 +22,7 @@ def install_stop_handlers(callback: Callable[[str], object],
     thread this does nothing (and so does the function returned)."""
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
 
     def handler(signum: int, _frame: object) -> None:
         callback(signal.Signals(signum).name)

@@ -99,10 +99,17 @@ class LockstepClock:
         self.skew: Pipeline | None = None  # the open window of the pipelined column
         self.begin_at: int | None = None  # a window ended here: the main thread opens it
         self.opened = 0  # ticks and steps opened so far: the main thread waits on a change
-        self.ticks_pipelined = 0
+        self.closed_windows_ticks = 0  # ticks of the windows over so far
         self.pipelined_steps = 0
         schedule = node.faults.schedule
         self.killed = sorted({f.robot_id for f in schedule.robot_faults if f.robot_id is not None})
+
+    @property
+    def ticks_pipelined(self) -> int:
+        """Ticks recorded in windows of the pipelined column (a drained window ends early;
+        a stopped run, in the open window)."""
+        skew = self.skew
+        return self.closed_windows_ticks + (0 if skew is None else skew.recorded - skew.begin)
 
     # --- the main thread -------------------------------------------------------------------
 
@@ -182,7 +189,6 @@ class LockstepClock:
         self.skew = Pipeline(node.config, node.backend, node.held, node.step, node.events,
                              k, end)
         node.answers.pipelined = self.skew.tick_of
-        self.ticks_pipelined += end - k
         self._open_step()
 
     def _window_could_start(self, k: int) -> bool:
@@ -202,7 +208,10 @@ class LockstepClock:
     def _window_end(self, k: int) -> int | None:
         """The end of a window opening at tick k (the first tick that is not quiet, or the
         end of the run); None if no window opens there."""
-        if not self._window_could_start(k):
+        if self.head_sent == k or not self._window_could_start(k):
+            # The head's tick k is out already: it went ahead while a lost robot kept the
+            # window shut, and the robot was readmitted at k. Tick k is a barrier tick then
+            # (the window opens at k + 1), so the head is not asked for k twice.
             return None
         end, n_ticks = k + 1, self.node.config.n_ticks
         if self.killed or self.node.faults.schedule.world_faults:
@@ -237,8 +246,13 @@ class LockstepClock:
             skew.drain()  # a lost robot is back: the barrier readmits it (ProcessFaults.at)
         if not skew.over():
             self._open_step()
+            if node.answers.complete():
+                # Every robot of this step is out of the barrier (the lost tail, draining
+                # for its readmission): no answer will end it, the main thread does.
+                node.inbox.put("barrier")
         else:
             self.skew = None
+            self.closed_windows_ticks += skew.end - skew.begin
             node.answers.pipelined = None
             node.answers.tick = skew.end
             if skew.end >= node.config.n_ticks:

@@ -55,7 +55,7 @@ class Pipeline:
         n = len(self.ids)
         self.size = n + 2  # ticks in flight: the head is at most N - 1 ahead of the tail
         self.next = np.full(n, start, dtype=np.int64)  # each robot's open or next tick
-        self.end, self.recorded = end, start
+        self.begin, self.end, self.recorded = start, end, start
         self.pose = np.zeros((self.size, n, 3))
         self.v = np.zeros((self.size, n))
         self.w = np.zeros((self.size, n))

@@ -99,6 +99,20 @@ def ticking_run(config: Path, out: Path, *args: str) -> Iterator[list[int]]:
         parent.communicate(timeout=30)
 
 
+def last_recorded_t(states: Path) -> float:
+    """The t of the last complete row of a run's states.csv (-1 before any): read from its
+    tail, so that a long run costs nothing to poll."""
+    if not states.exists():
+        return -1.0
+    with open(states, "rb") as f:
+        f.seek(max(0, states.stat().st_size - 4096))
+        lines = [line for line in f.read().splitlines() if line and line[:1].isdigit()]
+    try:
+        return float(lines[-2].split(b",")[0]) if len(lines) >= 2 else -1.0
+    except ValueError:
+        return -1.0
+
+
 def wait_for_ticks(out: Path, min_bytes: int, timeout: float = 60.0) -> None:
     """Until the run's states.csv holds `min_bytes`: it is ticking and recording."""
     states = out / "states.csv"

@@ -23,6 +23,7 @@ from fleet_helpers import (
     PAPER,
     ROOT,
     errors_by_tick,
+    last_recorded_t,
     read_jsonl,
     run_fleet,
     wait_until,
@@ -159,18 +160,6 @@ def test_the_paper_scenario_in_containers_equals_fleet_run_with_a_router(
     assert sorted(e["target"] for e in claimed) == ["robot:1", "robot:2", "robot:3"]
 
 
-def _last_t(states: Path) -> float:
-    if not states.exists():
-        return -1.0
-    with open(states, "rb") as f:
-        f.seek(max(0, states.stat().st_size - 4096))
-        lines = [line for line in f.read().splitlines() if line and line[:1].isdigit()]
-    try:
-        return float(lines[-2].split(b",")[0]) if len(lines) >= 2 else -1.0
-    except ValueError:
-        return -1.0
-
-
 def _claimed_ids(p: Project, container: str) -> list[int]:
     logs = p.podman("logs", container)
     return [int(line.rsplit(" ", 1)[1]) for line in (logs.stdout + logs.stderr).splitlines()
@@ -182,14 +171,14 @@ def _exit_code(p: Project, container: str, states: Path, timeout: float = 600.0,
     """The container's exit code, once it has exited: polled, and a run whose states.csv stops
     growing for `stalled` s fails then, with the log and every thread's stack (SIGUSR1)."""
     deadline = time.monotonic() + timeout
-    last, moved = _last_t(states), time.monotonic()
+    last, moved = last_recorded_t(states), time.monotonic()
     while True:
         state = p.podman("inspect", "--format", "{{.State.Status}} {{.State.ExitCode}}",
                          container).stdout.split()
         if state and state[0] in ("exited", "stopped"):
             return int(state[1])
         now = time.monotonic()
-        t = _last_t(states)
+        t = last_recorded_t(states)
         if t != last:
             last, moved = t, now
         if now > deadline or now - moved > stalled:
@@ -211,13 +200,14 @@ def test_a_killed_robot_container_comes_back_with_its_id_and_the_column_reconver
     world = f"{p.name}_world_1"
     robots = [f"{p.name}_robot_{i}" for i in range(1, 11)]
     assert set(robots) <= set(p.containers()), p.containers()
-    wait_until(lambda: _last_t(out / "states.csv") >= 8.0, 300, "the column to reach t = 8 s")
+    wait_until(lambda: last_recorded_t(out / "states.csv") >= 8.0, 300,
+               "the column to reach t = 8 s")
     print(f"column10: t = 8 s after {time.monotonic() - t0:.1f} s", file=sys.stderr)
     by_id = {_claimed_ids(p, name)[0]: name for name in robots}
     assert sorted(by_id) == list(range(1, 11)), by_id
     victim = by_id[5]
     assert p.podman("kill", victim).returncode == 0
-    killed_at = _last_t(out / "states.csv")
+    killed_at = last_recorded_t(out / "states.csv")
     # `podman kill` returns once the signal is sent, and `podman start` of a container
     # still running does nothing.
     assert _exit_code(p, victim, out / "states.csv", timeout=60.0) == 137

@@ -12,23 +12,19 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from fleet_helpers import PAPER, ROOT, fleet_cmd, kill_all, read_jsonl, wait_until
+from fleet_helpers import (
+    PAPER,
+    ROOT,
+    fleet_cmd,
+    kill_all,
+    last_recorded_t,
+    read_jsonl,
+    wait_until,
+)
 
 from fleet.node.session import free_loopback_port
 
 DURATION_S = "120"  # sim s: long enough, at full lockstep speed, for a robot to start again
-
-
-def _last_t(states: Path) -> float:
-    if not states.exists():
-        return -1.0
-    with open(states, "rb") as f:
-        f.seek(max(0, states.stat().st_size - 4096))
-        lines = [line for line in f.read().splitlines() if line[:1].isdigit()]
-    try:
-        return float(lines[-2].split(b",")[0]) if len(lines) >= 2 else -1.0
-    except ValueError:
-        return -1.0
 
 
 @pytest.mark.parametrize("victim", [2, 3], ids=["middle", "tail"])
@@ -50,10 +46,11 @@ def test_a_killed_robot_started_again_rejoins_and_the_run_completes(
     procs = [world] + [start(f"robot-{k}", "robot", str(PAPER), "--id", str(k), *robot)
                        for k in (1, 2, 3)]
     try:
-        wait_until(lambda: _last_t(out / "states.csv") >= 5.0, 60, "the run to reach t = 5 s")
+        wait_until(lambda: last_recorded_t(out / "states.csv") >= 5.0, 60,
+                   "the run to reach t = 5 s")
         procs[victim].send_signal(signal.SIGKILL)
         procs[victim].wait(timeout=10)
-        killed_at = _last_t(out / "states.csv")
+        killed_at = last_recorded_t(out / "states.csv")
         procs.append(start("again", "robot", str(PAPER), "--id", str(victim), *robot))
         assert world.wait(timeout=180) == 0, (tmp_path / "world.log").read_text()[-3000:]
         for proc in procs[1:]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import faulthandler
 import signal
+import sys
 import threading
 from collections.abc import Callable, Sequence
 from typing import NoReturn
@@ -22,7 +23,7 @@ def install_stop_handlers(callback: Callable[[str], object],
     thread this does nothing (and so does the function returned)."""
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
-    faulthandler.register(signal.SIGUSR1, all_threads=True)
+    _dump_stacks_on(signal.SIGUSR1)
 
     def handler(signum: int, _frame: object) -> None:
         callback(signal.Signals(signum).name)
@@ -34,6 +35,19 @@ def install_stop_handlers(callback: Callable[[str], object],
             signal.signal(sig, old)
 
     return restore
+
+
+def _dump_stacks_on(sig: signal.Signals) -> None:
+    """faulthandler writes to a file descriptor: stderr's, or the process's own when stderr
+    is replaced by an object without one (a test's capture); none, nothing registered."""
+    for stream in (sys.stderr, sys.__stderr__):
+        if stream is None:  # an interpreter started without a stderr at all
+            continue
+        try:
+            faulthandler.register(sig, file=stream, all_threads=True)
+            return
+        except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation: no fileno
+            continue
 
 
 def interrupt(_signal_name: str = "") -> NoReturn:

@@ -168,26 +168,48 @@ def _claimed_ids(p: Project, container: str) -> list[int]:
 
 def _exit_code(p: Project, container: str, states: Path, timeout: float = 600.0,
                stalled: float = 120.0) -> int:
-    """The container's exit code, once it has exited: polled, and a run whose states.csv stops
-    growing for `stalled` s fails then, with the log and every thread's stack (SIGUSR1)."""
+    """The container's exit code, once it has exited: polled. A run whose states.csv gains
+    less than 1 s of simulated time in `stalled` s fails then, with what it was doing."""
     deadline = time.monotonic() + timeout
-    last, moved = last_recorded_t(states), time.monotonic()
+    mark = (time.monotonic(), last_recorded_t(states))
     while True:
         state = p.podman("inspect", "--format", "{{.State.Status}} {{.State.ExitCode}}",
                          container).stdout.split()
         if state and state[0] in ("exited", "stopped"):
             return int(state[1])
-        now = time.monotonic()
-        t = last_recorded_t(states)
-        if t != last:
-            last, moved = t, now
-        if now > deadline or now - moved > stalled:
-            p.podman("kill", "--signal", "USR1", container)  # its threads' stacks to its log
-            time.sleep(2.0)
+        now, t = time.monotonic(), last_recorded_t(states)
+        crawling = now - mark[0] >= stalled and t - mark[1] < 1.0
+        if now > deadline or crawling:
             pytest.fail(f"{container}: {state} after {timeout - deadline + now:.0f} s, "
-                        f"states.csv at t = {t} s for {now - moved:.0f} s; its log:\n"
-                        f"{p.podman('logs', '--tail', '150', container).stderr[-12000:]}")
+                        f"states.csv at t = {t} s ({mark[1]} s {now - mark[0]:.0f} s "
+                        f"before)\n{_what_it_does(p, container)}")
+        if now - mark[0] >= stalled:
+            mark = (now, t)
         time.sleep(1.0)
+
+
+def _what_it_does(p: Project, world: str) -> str:
+    """For a run that does not end: the world's view of each robot (`fleet status`, from
+    inside its container), each robot's last lines, and the world's log with its threads'
+    stacks (SIGUSR1)."""
+    status = p.podman("exec", world, "fleet", "status", "--run-id", "column10", "--connect",
+                      "tcp/router:7447", "--timeout", "5", "--json", timeout=60.0)
+    robots = [name for name in p.containers() if "_robot_" in name]
+    tails = [f"--- {name}:\n" + p.podman("logs", "--tail", "8", name).stderr[-1500:]
+             for name in robots]
+    try:
+        view = json.loads(status.stdout)["world"]
+        seen = f"world at tick {view['tick']}; " + "; ".join(
+            f"{r}: alive {v['alive']} in barrier {v['in_barrier']} last command "
+            f"{v['last_command_tick']} {v['last_error'] or v['robot_error']}".rstrip()
+            for r, v in view["robots"].items())
+    except (ValueError, KeyError, TypeError):
+        seen = status.stdout[-3000:] + status.stderr[-1000:]
+    p.podman("kill", "--signal", "USR1", world)
+    time.sleep(2.0)
+    return (f"fleet status: {seen}\n"
+            + "\n".join(tails)
+            + f"\n--- {world}:\n{p.podman('logs', '--tail', '150', world).stderr[-12000:]}")
 
 
 def test_a_killed_robot_container_comes_back_with_its_id_and_the_column_reconverges(

@@ -116,7 +116,7 @@ class RobotNode(RobotLogic):
                     keys.alive_robot(self.id + 1),
                     inbox.tokens("matched", "unmatched", "follower"), history=True))
                 wanted.add("follower")
-            self.inbox.await_matches(wanted, startup_timeout, f"robot {self.id}")
+            early = self.inbox.await_matches(wanted, startup_timeout, f"robot {self.id}")
             if self.can is not None:
                 self.can.arm()  # a robot whose drives are not armed does not join
             # Alive only once the world and the follower hear us: nothing sent is lost.
@@ -125,6 +125,12 @@ class RobotNode(RobotLogic):
             # Left first: the stop begins (under the lock) before any publisher goes.
             stack.callback(self._halt)
             with self.lock:
+                # What came before we serve, in the order it came, before any callback
+                # handles what comes next: a reading handled ahead of an earlier one would
+                # move the clock past it, and the earlier one would be refused (issue 15's
+                # bound of one tick ahead) -- as would every reading after it, forever.
+                for item in [*early, *self.inbox.drain()]:
+                    self._take(item)
                 self.serving = True
                 self.last_heard = time.monotonic()
             self._serve()
@@ -171,10 +177,13 @@ class RobotNode(RobotLogic):
             except queue.Empty:
                 continue
             with self.lock:
-                if item[0] in ("sensor", "lead", "can_rx", "control", "leader_joined",
-                               "leader_left"):
-                    self.last_heard = time.monotonic()
-                self._handle(*item)
+                self._take(item)
+
+    def _take(self, item: tuple[str, str, bytes]) -> None:
+        """One inbox item, under the lock."""
+        if item[0] in ("sensor", "lead", "can_rx", "control", "leader_joined", "leader_left"):
+            self.last_heard = time.monotonic()
+        self._handle(*item)
 
     def _halt(self) -> None:
         """No callback publishes once this has run (issue 10: undeclared publisher)."""

@@ -3,14 +3,18 @@
 
 from __future__ import annotations
 
+import queue
 import threading
+import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from fleet_helpers import PAPER, run_fleet, wait_until
 
 from fleet.node.local import LocalBus, key_matches
 from fleet.scenario.config import load_config
+from fleet.wire.contract import Reading, SensorMsg, decode_command, encode_sensor
 from fleet.wire.keys import Keys
 from fleet.world.shell import WorldNode
 from robots.node import RobotNode
@@ -71,3 +75,58 @@ def test_a_robot_that_stops_is_lost_and_the_world_goes_on(tmp_path: Path) -> Non
     assert summary["outcome"] == "robot_lost"
     assert "robot 3" in summary["error"]
     assert summary["ticks_completed"] == 200
+
+
+class _ServesLate(RobotNode):
+    """A robot that, as it begins to serve, gets one more reading and has it delivered
+    before its main thread goes on: as a restarted robot is streamed readings while it
+    starts (the world does not wait for a robot out of its barrier)."""
+
+    def __init__(self, *args: Any, just_before: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.just_before = just_before
+
+    def _serve(self) -> None:
+        self.just_before()
+        super()._serve()
+
+
+def test_a_robot_answers_the_readings_of_its_start_up_in_order_with_the_next(
+        tmp_path: Path) -> None:
+    config = load_config(PAPER, {"duration": 5.0})
+    keys = Keys("local")
+    bus = LocalBus()
+    us = bus.session()
+    answered: queue.SimpleQueue[int] = queue.SimpleQueue()
+    world = us.liveliness().declare_token(keys.alive_world())
+
+    def reading(tick: int) -> None:
+        t = tick * config.dt
+        us.put(keys.sensor(3), encode_sensor(
+            SensorMsg(tick, t, (Reading(tick, t, 1.0, 0.1, 0.1),), False)))
+
+    def one_more() -> None:
+        reading(103)
+        time.sleep(0.3)  # delivered by the bus's thread meanwhile
+
+    robot = _ServesLate(config, 3, keys, just_before=one_more)
+    thread = threading.Thread(target=robot.run, args=(bus.session(), 10.0), daemon=True)
+    thread.start()
+    try:
+        wait_until(lambda: bus._has_subscriber(keys.sensor(3)), 10.0, "its subscription")
+        for tick in (100, 101, 102):  # before it can serve: the world does not hear it yet
+            reading(tick)
+        cmd = us.declare_subscriber(keys.command(3), lambda sample: answered.put(
+            decode_command(str(sample.key_expr), sample.payload.to_bytes()).tick))
+        ticks = [answered.get(timeout=10.0) for _ in range(4)]
+        assert ticks == [100, 101, 102, 103]
+        reading(104)  # and it goes on: its clock followed every one
+        assert answered.get(timeout=10.0) == 104
+        assert robot.counters.as_dict().get("sensor/3", {}).get("invalid", 0) == 0
+    finally:
+        robot.inbox.put("stop", "SIGTERM")
+        thread.join(timeout=10.0)
+        bus.close()
+    assert not thread.is_alive()
+    cmd.undeclare()
+    world.undeclare()

@@ -7,6 +7,7 @@ safe from a signal handler and from Zenoh's callback threads alike.
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import time
 from collections.abc import Callable
@@ -54,10 +55,11 @@ class Inbox:
         """SIGINT/SIGTERM become a ("stop", signal name) item (`fleet.node.stop`)."""
         install_stop_handlers(lambda name: self.queue.put(("stop", name, b"")))
 
-    def await_matches(self, wanted: set[str], timeout: float, who: str) -> None:
+    def await_matches(self, wanted: set[str], timeout: float, who: str) -> list[Item]:
         """Until every name in `wanted` is matched (`matching`/`tokens` items), bounded:
-        TimeoutError naming what is missing; KeyboardInterrupt on a stop. Other items that
-        arrive meanwhile are kept, in order, for the caller."""
+        TimeoutError naming what is missing; KeyboardInterrupt on a stop. Returns the other
+        items that arrived meanwhile, in order: the caller handles them before anything
+        still queued (put back, they would go behind what came after them)."""
         matched: set[str] = set()
         deadline = time.monotonic() + timeout
         early: list[Item] = []
@@ -78,8 +80,15 @@ class Inbox:
                 raise KeyboardInterrupt
             else:
                 early.append((kind, name, payload))
-        for item in early:
-            self.queue.put(item)
+        return early
+
+    def drain(self) -> list[Item]:
+        """Every item queued now, in order, without waiting."""
+        items: list[Item] = []
+        with contextlib.suppress(queue.Empty):
+            while True:
+                items.append(self.queue.get_nowait())
+        return items
 
     def await_item(self, match: Callable[[Item], bool], timeout: float) -> bool:
         """Until an item for which `match` holds arrives (True), or `timeout` s (False);

@@ -25,8 +25,10 @@ processes of their own.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import json
+import logging
 import os
 import runpy
 import select
@@ -43,6 +45,7 @@ RESERVE = 4096  # bytes of command line the server holds for each robot's own
 PRELOAD = ("zenoh", "fleet.cli", "fleet.commands", "robots.node", "fleet.scenario.handoff")
 DISABLE_ENV = "FLEET_FORKSERVER"  # "0": every robot its own interpreter (A/B, debugging)
 POLL_S = 0.05
+CLOSE_WAIT_S = 5.0  # s for the server to exit once told to (it does at once)
 _MASKED = {signal.SIGINT, signal.SIGTERM}
 
 
@@ -163,12 +166,15 @@ class ForkServer:
         return ForkedProcess(answer["pid"])
 
     def close(self) -> None:
-        """No more robots: the server ends (EOF)."""
+        """No more robots: the server ends (EOF), reaped here, so that from now on the run's
+        processes are its usual ones (a test or `ps` counting them sees no server)."""
         if self.process.stdin is not None:
             try:
                 self.process.stdin.close()
             except OSError:
                 pass
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.process.wait(timeout=CLOSE_WAIT_S)  # it exits at once (os._exit)
 
 
 # --- the server ---------------------------------------------------------------------------
@@ -221,8 +227,6 @@ def _robot(go: int, argv: list[str], log: str, area: tuple[int, int]) -> None:
 
         traceback.print_exc()
     finally:
-        import logging
-
         logging.shutdown()
         for stream in (sys.stdout, sys.stderr):
             try:
@@ -288,7 +292,10 @@ def main(argv: list[str]) -> int:
         except (ValueError, KeyError, TypeError, OSError) as exc:
             out.write(json.dumps({"error": str(exc)}) + "\n")
         out.flush()
-    return 0
+    # Nothing to finalise (its robots are the launcher's): no interpreter shutdown of the
+    # modules it preloaded, which would keep it among the run's processes for 0.1-0.2 s.
+    logging.shutdown()
+    os._exit(0)
 
 
 if __name__ == "__main__":

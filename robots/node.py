@@ -20,7 +20,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from fleet.node.inbox import Inbox
+from fleet.node.inbox import Inbox, Item
 from fleet.node.links import OutLink
 from fleet.node.session import MSGPACK, SessionOptions, make_config
 from fleet.scenario.runtime import ScenarioConfig
@@ -179,7 +179,7 @@ class RobotNode(RobotLogic):
             with self.lock:
                 self._take(item)
 
-    def _take(self, item: tuple[str, str, bytes]) -> None:
+    def _take(self, item: Item) -> None:
         """One inbox item, under the lock."""
         if item[0] in ("sensor", "lead", "can_rx", "control", "leader_joined", "leader_left"):
             self.last_heard = time.monotonic()

@@ -188,12 +188,12 @@ def _exit_code(p: Project, container: str, states: Path, timeout: float = 600.0,
         time.sleep(1.0)
 
 
-def _what_it_does(p: Project, world: str) -> str:
-    """For a run that does not end: the world's view of each robot (`fleet status`, from
-    inside its container), each robot's last lines, and the world's log with its threads'
-    stacks (SIGUSR1)."""
-    status = p.podman("exec", world, "fleet", "status", "--run-id", "column10", "--connect",
-                      "tcp/router:7447", "--timeout", "5", "--json", timeout=60.0)
+def _what_it_does(p: Project, container: str) -> str:
+    """For a container that does not exit: the world's view of each robot (`fleet status`,
+    from inside the world's container), each robot's last lines, and the container's log
+    with its threads' stacks (SIGUSR1)."""
+    status = p.podman("exec", f"{p.name}_world_1", "fleet", "status", "--run-id", "column10",
+                      "--connect", "tcp/router:7447", "--timeout", "5", "--json", timeout=60.0)
     robots = [name for name in p.containers() if "_robot_" in name]
     tails = [f"--- {name}:\n" + p.podman("logs", "--tail", "8", name).stderr[-1500:]
              for name in robots]
@@ -205,11 +205,10 @@ def _what_it_does(p: Project, world: str) -> str:
             for r, v in view["robots"].items())
     except (ValueError, KeyError, TypeError):
         seen = status.stdout[-3000:] + status.stderr[-1000:]
-    p.podman("kill", "--signal", "USR1", world)
+    p.podman("kill", "--signal", "USR1", container)
     time.sleep(2.0)
-    return (f"fleet status: {seen}\n"
-            + "\n".join(tails)
-            + f"\n--- {world}:\n{p.podman('logs', '--tail', '150', world).stderr[-12000:]}")
+    log = p.podman("logs", "--tail", "150", container).stderr[-12000:]
+    return f"fleet status: {seen}\n" + "\n".join(tails) + f"\n--- {container}:\n{log}"
 
 
 def test_a_killed_robot_container_comes_back_with_its_id_and_the_column_reconverges(

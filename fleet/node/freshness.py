@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 from fleet.node.ratelog import RateLimitedLog
 from fleet.wire.contract import MessageError
-from fleet.wire.rules import clock_rule, envelope_rule, replace_rule
+from fleet.wire.rules import all_fresh, clock_rule, envelope_rule, replace_rule
 
 if TYPE_CHECKING:  # for the annotations only
     from fleet.scenario.runtime import ScenarioConfig
@@ -66,8 +66,10 @@ class Freshness:
              clock: int | None = None) -> str | None:
         """The rule a message breaks, or None. `held_tick`: the tick of the item that the
         newest of `items` would replace; `clock`: the receiver's clock if not our own."""
-        broken = envelope_rule(tick, t, items, self.dt, self.window,
-                               self.clock if clock is None else clock, self.ahead)
+        clock = self.clock if clock is None else clock
+        if all_fresh(tick, t, items, self.dt, self.window, clock, self.ahead, held_tick):
+            return None
+        broken = envelope_rule(tick, t, items, self.dt, self.window, clock, self.ahead)
         if broken is None and items:
             broken = replace_rule(max(item.tick for item in items), held_tick, self.window)
         return broken

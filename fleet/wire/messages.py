@@ -3,13 +3,14 @@
 The wire is what it was: msgpack maps with ``schema: 1`` (msgspec's tag field, which it
 writes first and checks on decode), the same field names, items as arrays. Decoding into
 these types *is* the type and shape check (required fields, ints, floats, booleans, list
-lengths); what msgspec cannot say (finite numbers, a range >= 0) is checked after it, in
-`fleet.wire.contract`, which also turns a refusal into a `MessageError` naming the field.
+lengths), and the range check too: every float is finite (`Finite`: a NaN fails a bound, an
+infinity the bound it passes), a range l >= 0. `fleet.wire.contract` turns a refusal into a
+`MessageError` naming the field.
 """
 
 from __future__ import annotations
 
-import math
+import sys
 from typing import Annotated, Any, NamedTuple
 
 import msgspec
@@ -20,6 +21,11 @@ MAX_ITEMS = 64  # data items in one message: more is a broken or hostile sender
 MAX_FRAME_BYTES = 80  # a packed CAN FD frame with its envelope fits well within this
 
 Count = Annotated[int, Meta(ge=0)]  # a tick: an integer >= 0 (a bool is no integer here)
+_MAX = sys.float_info.max
+# A finite float, checked in C as the message is decoded (issue 14: a Python pass over the
+# items cost more than the decode itself): NaN fails every bound, +-inf one of these.
+Finite = Annotated[float, Meta(ge=-_MAX, le=_MAX)]
+Range = Annotated[float, Meta(ge=0.0, le=_MAX)]  # a finite distance, >= 0
 
 
 class Reading(NamedTuple):  # a tuple: made once per follower per tick, it must be cheap
@@ -27,19 +33,19 @@ class Reading(NamedTuple):  # a tuple: made once per follower per tick, it must 
     heading beta_ij = theta_i - theta_j (rad) of a follower's leader, measured at t."""
 
     tick: Count
-    t: float
-    l: float
-    psi: float
-    beta: float
+    t: Finite
+    l: Range
+    psi: Finite
+    beta: Finite
 
 
 class Command(NamedTuple):
     """A (v, w) command computed at tick `tick` (time t): v in m/s, w in rad/s."""
 
     tick: Count
-    t: float
-    v: float
-    w: float
+    t: Finite
+    v: Finite
+    w: Finite
 
 
 _WIRE: dict[str, Any] = {"frozen": True, "gc": False, "omit_defaults": True,
@@ -50,7 +56,7 @@ class SensorMsg(msgspec.Struct, **_WIRE):
     """World -> robot, once per tick."""
 
     tick: Count
-    t: float  # simulated time of the tick, s
+    t: Finite  # simulated time of the tick, s
     readings: Annotated[tuple[Reading, ...], Meta(max_length=MAX_ITEMS)]  # none for the head
     lead_expected: bool  # lockstep: the leader takes part in this tick, wait for its command
 
@@ -60,9 +66,9 @@ class CommandMsg(msgspec.Struct, **_WIRE):
     where it is received (issue 14), so on the wire `commands` is what the robot sent."""
 
     tick: Count  # the sensor tick this message answers
-    t: float
+    t: Finite
     commands: Annotated[tuple[Command, ...], Meta(max_length=MAX_ITEMS)]
-    sent: tuple[float, float] | None = None  # the command as sent, for recording
+    sent: tuple[Finite, Finite] | None = None  # the command as sent, for recording
     # The robot's own stop (silence): straight to the wheels past the link's faults; a
     # follower does not take it as its leader's velocity.
     stop: bool = False
@@ -76,9 +82,9 @@ class CanMsg(msgspec.Struct, **_WIRE):
     robot), each frame in the compact binary form of `fleet.wire.can_codec.pack_frame`."""
 
     tick: Count
-    t: float
+    t: Finite
     frames: Annotated[tuple[Frame, ...], Meta(max_length=MAX_ITEMS)]
-    sent: tuple[float, float] | None = None  # tx only: (v, w) as sent, for recording
+    sent: tuple[Finite, Finite] | None = None  # tx only: (v, w) as sent, for recording
     # Drive start-up/shutdown frames, outside the tick clock: the world's drivers take them
     # at once and answer with their heartbeats (docs/contract.md, "CAN lifecycle").
     lifecycle: bool = False
@@ -104,21 +110,13 @@ _decoders: dict[type, msgspec.msgpack.Decoder[Any]] = {
     cls: msgspec.msgpack.Decoder(cls | _OtherSchema) for cls in (SensorMsg, CommandMsg, CanMsg)}
 
 
-def _finite_items(items: tuple[tuple[Any, ...], ...]) -> bool:
-    isfinite = math.isfinite
-    return all(isfinite(x) for item in items for x in item[1:])
-
-
 def fast_sensor(payload: bytes) -> SensorMsg | None:
     """The message if it keeps the contract, else None (the caller says why)."""
     try:
         msg = _decoders[SensorMsg].decode(payload)
     except (msgspec.ValidationError, msgspec.DecodeError):
         return None
-    if (type(msg) is not SensorMsg or not math.isfinite(msg.t)
-            or not _finite_items(msg.readings) or any(r.l < 0 for r in msg.readings)):
-        return None
-    return msg
+    return msg if type(msg) is SensorMsg else None
 
 
 def fast_command(payload: bytes) -> CommandMsg | None:
@@ -126,11 +124,7 @@ def fast_command(payload: bytes) -> CommandMsg | None:
         msg = _decoders[CommandMsg].decode(payload)
     except (msgspec.ValidationError, msgspec.DecodeError):
         return None
-    if (type(msg) is not CommandMsg or not math.isfinite(msg.t)
-            or not _finite_items(msg.commands)
-            or (msg.sent is not None and not all(map(math.isfinite, msg.sent)))):
-        return None
-    return msg
+    return msg if type(msg) is CommandMsg else None
 
 
 def fast_can(payload: bytes) -> CanMsg | None:
@@ -138,10 +132,7 @@ def fast_can(payload: bytes) -> CanMsg | None:
         msg = _decoders[CanMsg].decode(payload)
     except (msgspec.ValidationError, msgspec.DecodeError):
         return None
-    if (type(msg) is not CanMsg or not math.isfinite(msg.t)
-            or (msg.sent is not None and not all(map(math.isfinite, msg.sent)))):
-        return None
-    return msg
+    return msg if type(msg) is CanMsg else None
 
 
 def refusal(cls: type, payload: bytes) -> str:
@@ -150,4 +141,4 @@ def refusal(cls: type, payload: bytes) -> str:
         _decoders[cls].decode(payload)
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
         return str(exc)
-    return "a number that is not finite"
+    return f"not a {cls.__name__}"

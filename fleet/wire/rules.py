@@ -60,3 +60,23 @@ def envelope_rule(tick: int, t: float, items: tuple[Any, ...], dt: float, window
         rule = item_rule(item.tick, item.t, tick, dt, window)
         broken = None if rule is None else f"item {n}: {rule}"
     return broken
+
+
+def all_fresh(tick: int, t: float, items: tuple[Any, ...], dt: float, window: int,
+              clock: int | None, ahead: int, held_tick: int = -1) -> bool:
+    """True where `envelope_rule` and `replace_rule` (on the newest item) find nothing: the
+    same tests in one pass, with no message built. Every answer and reading takes this
+    path (issue 14: the rules' calls cost more per message than its decode); a False sends
+    the caller to the rules for the one that is broken."""
+    if abs(t - tick * dt) > T_EPS * max(1.0, abs(t)):
+        return False
+    if clock is not None and tick > clock + ahead:
+        return False
+    newest = -1
+    for item in items:
+        k, t_k = item.tick, item.t
+        if k > tick or k < tick - window or abs(t_k - k * dt) > T_EPS * max(1.0, abs(t_k)):
+            return False
+        if k > newest:
+            newest = k
+    return newest < 0 or held_tick < 0 or newest >= held_tick - window

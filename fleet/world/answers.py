@@ -38,6 +38,11 @@ class Answers:
         self.keys, self.robot_ids, self.realtime = keys, robot_ids, realtime
         self._faults = faults
         self.in_links: dict[str, InLink] = {}  # by link name, made on a robot's first answer
+        # Each robot's own keys, and its links' names, known up front: no key is parsed and
+        # no name formatted per answer (issue 14). Any other key is parsed, and refused.
+        self.known_keys: dict[str, tuple[int, str]] = {
+            **{keys.command(r): (r, command_link(r)) for r in robot_ids},
+            **{keys.can_tx(r): (r, can_tx_link(r)) for r in robot_ids}}
         self.counters, self.stats, self.inbox, self.active = counters, stats, inbox, active
         self.lock = threading.RLock() if lock is None else lock  # shared with the roster
         self.tick = 0
@@ -127,11 +132,20 @@ class Answers:
         robot = 0  # a key without a robot id is counted on link cmd/0
         link_of = can_tx_link if kind == "can" else command_link
         try:
-            robot = self.keys.robot_of(key)
-            if robot not in self.robot_ids:
-                raise MessageError(key, "key", f"robot {robot} is not in this run")
+            known = self.known_keys.get(key)
+            if known is None:
+                robot = self.keys.robot_of(key)
+                if robot not in self.robot_ids:
+                    raise MessageError(key, "key", f"robot {robot} is not in this run")
+                link = link_of(robot)
+            else:
+                robot, link = known
             msg: Answer = (decode_can if kind == "can" else decode_command)(key, payload)
-            at = self.tick if self.expect is None else self.tick_of(robot)
+            expect = self.expect
+            # In a step, the tick asked of the robot; one outside the step is at its own.
+            at = self.tick if expect is None else expect.get(robot)
+            if at is None:
+                at = self.tick_of(robot)
             rule = None if self.guard is None else self.guard.answer_rule(
                 msg, self.ahead.get(robot, at), self.held_tick(robot))
             if rule is not None:  # issue 15: tick and t against the world's clock
@@ -144,7 +158,6 @@ class Answers:
             else:
                 self.guard.refused(f"invalid command {link_of(robot)}", exc)
             return None
-        link = link_of(robot)
         if isinstance(msg, CanMsg) and msg.lifecycle:
             # Outside the tick clock: the main thread serves it, even while no tick is open.
             self.inbox.put("lifecycle", key, payload)

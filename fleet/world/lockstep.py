@@ -221,31 +221,44 @@ class LockstepClock:
             end = n_ticks
         return end if end - k >= 2 else None
 
-    def _open_step(self) -> None:
-        """The next step of the open window goes out (under the lock)."""
+    def _open_step(self, head_sent: int | None = None) -> None:
+        """The next step of the open window goes out (under the lock); `head_sent`: the
+        head's message of its tick in it went out already (`_end_step`)."""
         node, skew = self.node, self.skew
         assert skew is not None
         expect, sensed, followers = skew.open()
+        assert head_sent is None or expect.get(self.head) == head_sent, (head_sent, expect)
         self.main_owns = False
         self.opened += 1
         self.pipelined_steps += 1
         self.opened_at = time.monotonic()
         node.answers.open_step(expect)
         self.sensors.publish_rows(sensed, followers, expect, node.config.dt,
-                                  node.roster.active)
+                                  node.roster.active, head=head_sent is None)
 
     def _end_step(self) -> None:
         """The open step's answers are in (or its time is up): the column moves on; the next
         step opens, or the window is over and the barrier clock goes on at its end."""
         node, skew = self.node, self.skew
         assert skew is not None
+        roster = node.roster
+        # A lost robot is back: the window drains, so that the barrier readmits it
+        # (ProcessFaults.at).
+        draining = any(roster.ready(robot) for robot in roster.lost)
+        # The head's message of its next tick carries no reading, so it goes out before the
+        # world steps: the head computes while the world does, on the other core, and its
+        # answer waits on the lock (held until this step is out) like every other answer.
+        # Measured (issue 14): world work before the readings go out costs the step as
+        # much time again, after them about a fifth of it.
+        head_next = None if draining else skew.head_next()
+        if head_next is not None:
+            self.sensors.publish_head(head_next, head_next * node.config.dt)
         record = skew.advance(node.answers.close())
         node.ticks_done = skew.recorded
-        roster = node.roster
-        if any(roster.ready(robot) for robot in roster.lost):
-            skew.drain()  # a lost robot is back: the barrier readmits it (ProcessFaults.at)
+        if draining:
+            skew.drain()
         if not skew.over():
-            self._open_step()
+            self._open_step(head_next)
             if node.answers.complete():
                 # Every robot of this step is out of the barrier (the lost tail, draining
                 # for its readmission): no answer will end it, the main thread does.

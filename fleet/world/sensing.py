@@ -62,10 +62,12 @@ class SensorSide:
                      t, envelope[robot - 1 in active])
 
     def publish_rows(self, sensed: Sensed | None, followers: Sequence[int],
-                     ticks: Mapping[int, int], dt: float, active: Collection[int]) -> None:
+                     ticks: Mapping[int, int], dt: float, active: Collection[int],
+                     head: bool = True) -> None:
         """A step of the pipelined column (`fleet.world.skew`): each robot's message of its
-        own tick `ticks[robot]`; `sensed` holds the rows of `followers`, in that order."""
-        if self.head in ticks:
+        own tick `ticks[robot]`; `sensed` holds the rows of `followers`, in that order
+        (`head` False: the head's went out already, `publish_head`)."""
+        if head and self.head in ticks:
             self.publish_head(ticks[self.head], ticks[self.head] * dt)
         if sensed is None:
             return

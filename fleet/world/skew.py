@@ -28,6 +28,7 @@ from typing import Protocol
 import numpy as np
 
 from fleet.scenario.config import ScenarioConfig
+from fleet.wire.contract import CanMsg
 from fleet.world.answers import Answer
 from fleet.world.backend import Sensed, SkewedWorld, WorldBackend
 from fleet.world.events import EventLog
@@ -71,6 +72,16 @@ class Pipeline:
         n = self.index.get(robot)
         return int(self.next.min() if n is None else self.next[n])
 
+    def head_next(self) -> int | None:
+        """The head's tick in the next step, known before this one ends: the head takes
+        part in every step up to the window's end (None: it has reached it, or is not in
+        this step)."""
+        rows = self.rows
+        if not len(rows) or rows[0] != 0:
+            return None
+        k = int(self.next[0]) + 1
+        return k if k < self.end else None
+
     def drain(self) -> None:
         """End the window as soon as the column has caught up with its head: no robot
         starts a tick the head has not started yet."""
@@ -108,8 +119,8 @@ class Pipeline:
         step's readings are out)."""
         rows, size = self.rows, self.size
         for robot, msg in pending.items():
-            slot = msg.tick % size
-            self.step.take_answer(robot, msg, self.ellipses[slot], self.sent[slot])
+            if not isinstance(msg, CanMsg):  # (a separable world has no CAN: never)
+                self.held.take(robot, msg)
         every = rows is self.every
         slots = (self.next if every else self.next[rows]) % size
         poses = self.world.truth()
@@ -118,7 +129,6 @@ class Pipeline:
         v, w = self.world.step_rows(rows, self.held.v if every else self.held.v[rows],
                                     self.held.w if every else self.held.w[rows],
                                     self.config.dt)
-        self.v[slots, rows], self.w[slots, rows] = v, w
         if every:
             self.next += 1
         else:
@@ -133,6 +143,12 @@ class Pipeline:
             events = [self.events.take(), *([] for _ in done[1:])]
 
         def record() -> None:
+            # What only the rows need waits until the next step's readings are out
+            # (`fleet.world.lockstep`: the world's work before them is on the column's path).
+            self.v[slots, rows], self.w[slots, rows] = v, w
+            for robot, msg in pending.items():
+                slot = msg.tick % size
+                self.step.note_sent(robot, msg, self.ellipses[slot], self.sent[slot])
             for tick, logged in zip(done, events):
                 slot = tick % size
                 self.step.record(tick, tick * self.config.dt, self.pose[slot],

@@ -145,6 +145,11 @@ class TickStep:
         """A robot's answer: its wheels hold its command; its command as sent is recorded."""
         if not isinstance(msg, CanMsg):
             self.held.take(robot, msg)
+        self.note_sent(robot, msg, ellipses, sent)
+
+    def note_sent(self, robot: int, msg: Answer, ellipses: dict[int, float],
+                  sent: dict[int, tuple[float, float]]) -> None:
+        """The part of `take_answer` that only the tick's rows need."""
         if msg.sent is not None:
             spec = self.config.robot(robot)
             sent[robot] = msg.sent

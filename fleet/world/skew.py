@@ -89,7 +89,7 @@ class Pipeline:
 
     def over(self) -> bool:
         """Every robot at the window's end: the barrier clock goes on from there."""
-        return bool((self.next >= self.end).all())
+        return self.recorded >= self.end  # `recorded` is the tail's tick: the column's least
 
     def open(self) -> tuple[dict[int, int], Sensed | None, list[int]]:
         """The next step: each participant's tick (by robot id), and the readings of the

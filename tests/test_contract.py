@@ -53,6 +53,11 @@ def cmd_body(**changes: object) -> dict:
     (cmd_body(commands=None), "commands"),
     (cmd_body(commands=[[0, 0.0, 0.0, 0.0]] * 65), "commands"),
     (cmd_body(sent=[1.0]), "sent"),
+    # Every float finite, the envelope's too (checked by msgspec as it decodes, issue 14)
+    (cmd_body(t=float("nan")), "t"),
+    (cmd_body(t=float("-inf")), "t"),
+    (cmd_body(commands=[[0, float("inf"), 0.0, 0.0]]), "commands[0][1]"),
+    (cmd_body(sent=[1.0, float("inf")]), "sent[1]"),
 ])
 def test_bad_commands_name_the_field(body: dict, field: str) -> None:
     with pytest.raises(MessageError) as info:
@@ -68,6 +73,10 @@ def test_bad_readings_name_the_field() -> None:
     body["readings"] = [[0, 0.0, -1.0, 0.0, 0.0]]
     with pytest.raises(MessageError, match="range must be >= 0"):
         decode_sensor(TOPIC, msgpack.packb(body))
+    body["readings"], body["t"] = [], float("nan")
+    with pytest.raises(MessageError, match="field 't': expected a finite number, got nan"):
+        decode_sensor(TOPIC, msgpack.packb(body))
+    body["t"] = 0.0
     body["readings"], body["lead_expected"] = [], 1
     with pytest.raises(MessageError, match="lead_expected"):
         decode_sensor(TOPIC, msgpack.packb(body))

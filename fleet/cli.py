@@ -11,6 +11,8 @@ import sys
 from pathlib import Path
 from typing import Any, NoReturn
 
+import zenoh
+
 # Exit codes, distinct and documented in README.md ("Exit codes"): scripts tell a usage
 # mistake from a broken scenario from a failed run from an interrupted one.
 from fleet.commands import (
@@ -35,6 +37,7 @@ from fleet.commands import (
 from fleet.exit_codes import (
     EXIT_CONFIG,
     EXIT_INTERRUPTED,
+    EXIT_NETWORK,
     EXIT_REFUSED,
     EXIT_USAGE,
 )
@@ -45,6 +48,7 @@ from fleet.node.logs import configure as configure_logging
 from fleet.node.session import (
     add_run_id_argument,
     add_zenoh_arguments,
+    zenoh_problem,
 )
 from fleet.scenario.catalog import CatalogError
 from fleet.scenario.errors import ConfigError
@@ -379,6 +383,9 @@ def _main(argv: list[str] | None) -> int:
         return EXIT_REFUSED
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
+    except zenoh.ZError as exc:  # a port in use, an endpoint Zenoh cannot parse or bind
+        print(f"error: zenoh: {zenoh_problem(exc)}", file=sys.stderr)
+        return EXIT_NETWORK
     except OSError as exc:  # a path the user named: missing, unreadable, unwritable
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_CONFIG

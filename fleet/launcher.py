@@ -31,7 +31,13 @@ from fleet.run_processes import (
     start_and_wait_ready,
     wait_briefly,
 )
-from fleet.runfolder.outdir import claim, close_summary, describe_exit, read_summary
+from fleet.runfolder.outdir import (
+    claim,
+    close_summary,
+    describe_exit,
+    last_log_line,
+    read_summary,
+)
 from fleet.scenario.config import ConfigError, ScenarioConfig
 from fleet.scenario.handoff import handoff_fd
 from fleet.scenario.network import resolve_topology, topology_problem
@@ -265,9 +271,11 @@ def _close(out_dir: Path, config: ScenarioConfig, fleet: Fleet, world: Child | N
     elif world is None or world.process.returncode is None:
         outcome, error = "world_failed", "the world did not exit"
     else:
+        said = last_log_line(world.log_path)
         outcome, error = "world_failed", (f"the world exited with "
                                           f"{describe_exit(world.process.returncode)} and "
-                                          f"wrote no summary (log: {world.log_path})")
+                                          f"wrote no summary{': ' + said if said else ''} "
+                                          f"(log: {world.log_path})")
     final = outcome if summary is None else summary.get("outcome")
     # A child that the user's SIGINT ended (130) after the world completed is no failure:
     # the run's outcome stands, and the exit code agrees with it.

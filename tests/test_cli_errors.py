@@ -77,3 +77,42 @@ def test_a_bad_input_ends_in_one_line_and_its_exit_code(tmp_path: Path, args: li
     if code != USAGE:
         assert len(lines) == 1, result.stderr
     assert not (tmp_path / "out").exists()  # nothing started: no run folder
+
+
+@pytest.mark.parametrize("command", [["world", "paper", "--run-id", "x"], ["router"]])
+def test_a_listen_port_in_use_ends_in_one_line_naming_it(tmp_path: Path,
+                                                         command: list[str]) -> None:
+    """Zenoh refuses the session (another process holds the port): one line with the
+    endpoint, exit code 6, no traceback."""
+    import socket
+
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        endpoint = f"tcp/127.0.0.1:{holder.getsockname()[1]}"
+        result = subprocess.run(fleet_cmd(*command, "--listen", endpoint), capture_output=True,
+                                text=True, timeout=60, cwd=tmp_path)
+    assert result.returncode == 6, result.stderr
+    assert "Traceback" not in result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and endpoint in lines[0] and "in use" in lines[0], result.stderr
+    assert ".rs:" not in lines[0]  # Zenoh's source locations are no help to a user
+
+
+def test_a_run_whose_world_cannot_listen_says_why(tmp_path: Path) -> None:
+    """`fleet run`: the world's one line is in the run's error, not only in its log."""
+    import socket
+
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        endpoint = f"tcp/127.0.0.1:{holder.getsockname()[1]}"
+        result = subprocess.run(fleet_cmd(
+            "run", "paper", "--out", str(tmp_path / "out"), "--no-figures",
+            "--set", f'zenoh.world_endpoint="{endpoint}"'),
+            capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert result.returncode == 1, result.stderr
+    first = result.stderr.splitlines()[0]
+    assert "the world exited with 6" in first and endpoint in first and "in use" in first, \
+        result.stderr
+    assert "Traceback" not in result.stderr

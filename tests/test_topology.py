@@ -55,6 +55,19 @@ def test_a_chain_links_each_robot_to_the_world_and_its_leader() -> None:
                              "--connect", "tcp/127.0.0.1:9002"]
 
 
+def test_the_ports_a_run_listens_on_are_drawn_without_repeats(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """`fleet run` draws every listener's port before any process starts (a chain: N + 1),
+    and none is held until its process listens: a port drawn twice left the world of a
+    bench run with its port taken by a robot of its own run."""
+    from fleet.node import session
+    monkeypatch.setattr(session, "_handed_out", set())
+    # 2000 draws from the ~12 000 ports below the ephemeral range: about 160 repeats by
+    # chance alone.
+    ports = [session.free_listen_port() for _ in range(2000)]
+    assert len(set(ports)) == len(ports)
+
+
 def test_a_chain_run_records_the_same_states_as_the_default_topology(tmp_path: Path) -> None:
     """Lockstep is deterministic: the topology may change the wall time, never a value."""
     states = {}

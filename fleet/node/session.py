@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import random
+import re
 import socket
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,6 +71,12 @@ def add_run_id_argument(parser: argparse.ArgumentParser, *, default: str | None 
                         required=required, help=help)
 
 
+def zenoh_problem(exc: Exception) -> str:
+    """Zenoh's own words for a session it refused (a listener's port in use, a malformed
+    endpoint), without the Rust source locations it appends to them."""
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(exc)).strip()
+
+
 def free_loopback_port() -> int:
     """A TCP port on 127.0.0.1 that is free right now, for one run's world endpoint."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
@@ -79,6 +86,10 @@ def free_loopback_port() -> int:
 
 LISTEN_PORTS = range(20000, 32768)  # below Linux's default ephemeral range (32768-60999)
 PORT_TRIES = 200
+# The ports handed out by this process: a port is free when drawn, but nobody holds it until
+# its process listens, so a chain's N + 1 draws could give one port twice (seen in a bench
+# run: the world found its port taken by a robot of the same run).
+_handed_out: set[int] = set()
 
 
 def free_listen_port() -> int:
@@ -89,15 +100,20 @@ def free_listen_port() -> int:
     listener would find its port taken."""
     low = _ephemeral_low()
     ports = range(LISTEN_PORTS.start, min(LISTEN_PORTS.stop, low))
+    if len(_handed_out) > len(ports) // 2:  # a long-lived process: forget the oldest runs'
+        _handed_out.clear()
     draw = random.SystemRandom()  # not a simulation draw: nothing of the run depends on it
     for _ in range(PORT_TRIES):
-        port = draw.choice(ports)
+        port = draw.choice(ports) if ports else free_loopback_port()
+        if port in _handed_out:
+            continue
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
             try:
                 sock.bind(("127.0.0.1", port))
             except OSError:
                 continue
-            return port
+        _handed_out.add(port)
+        return port
     return free_loopback_port()
 
 

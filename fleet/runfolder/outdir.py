@@ -60,6 +60,19 @@ def describe_exit(code: int | None) -> str:
     return str(code)
 
 
+def last_log_line(path: Path, limit: int = 4096) -> str | None:
+    """The last non-empty line of a process's log (from its last `limit` bytes): what a
+    process that failed said last, e.g. its one-line error."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(max(0, f.seek(0, 2) - limit))
+            tail = f.read().decode(errors="replace")
+    except OSError:
+        return None
+    lines = [line.strip() for line in tail.splitlines() if line.strip()]
+    return lines[-1] if lines else None
+
+
 def read_summary(out_dir: Path) -> dict[str, Any] | None:
     path = out_dir / "summary.json"
     try:

@@ -280,20 +280,38 @@ class WorldNode:
             self.lockstep.run()
             return
         start = time.monotonic() - self.first_tick * dt
-        for k in range(self.first_tick, self.config.n_ticks):
-            t = k * dt
-            self.answers.open(k)
-            self.faults.at(t, 0.0)
-            sensors.publish(self.backend.sense_arrays(k, t), k, t, self.roster.active)
-            # Realtime: answers to tick k arrive during the period; whatever is in by the next
-            # tick boundary applies over it.
-            self.wait(lambda: False, max(0.0, start + (k + 1) * dt - time.monotonic()))
-            pending = self.answers.close()
-            for robot in self.robot_ids:
-                msg = pending.get(robot)
-                if msg is None or msg.tick < k:
-                    self.stats.bump(self.stats.missing_commands, robot)
-            self.end_tick(pending, t)
+        # Tick k - 1's rows are written once tick k's readings are out, while the robots
+        # compute (as the lockstep clock does): at 50 robots that is a millisecond of the
+        # period the answers have (issue 14).
+        record: Callable[[], None] | None = None
+
+        def write_rows() -> None:  # once: a failure while writing does not write again
+            nonlocal record
+            rows, record = record, None
+            if rows is not None:
+                rows()
+
+        try:
+            for k in range(self.first_tick, self.config.n_ticks):
+                t = k * dt
+                self.answers.open(k)
+                if not self.faults.quiet_at(t):
+                    write_rows()  # a process fault may end the world here: the rows first
+                self.faults.at(t, 0.0)
+                sensors.publish(self.backend.sense_arrays(k, t), k, t, self.roster.active)
+                write_rows()
+                # Realtime: answers to tick k arrive during the period; whatever is in by
+                # the next tick boundary applies over it.
+                self.wait(lambda: False, max(0.0, start + (k + 1) * dt - time.monotonic()))
+                pending = self.answers.close()
+                for robot in self.robot_ids:
+                    msg = pending.get(robot)
+                    if msg is None or msg.tick < k:
+                        self.stats.bump(self.stats.missing_commands, robot)
+                record = self.step.advance(k, t, pending, self.answers.take_frames())
+                self.ticks_done = k + 1
+        finally:
+            write_rows()  # the last tick's, or the one before a stop or a failure
 
     def end_tick(self, pending: dict[int, Answer], t: float) -> None:
         self.step.step(self.answers.tick, t, pending, self.answers.take_frames())

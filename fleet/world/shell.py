@@ -281,8 +281,8 @@ class WorldNode:
             return
         start = time.monotonic() - self.first_tick * dt
         # Tick k - 1's rows are written once tick k's readings are out, while the robots
-        # compute (as the lockstep clock does): at 50 robots that is a millisecond of the
-        # period the answers have (issue 14).
+        # compute, as the lockstep clock does: the readings wait for the step only (issue
+        # 14; at 50 and 100 robots the gain was within the noise, docs/performance.md).
         record: Callable[[], None] | None = None
 
         def write_rows() -> None:  # once: a failure while writing does not write again

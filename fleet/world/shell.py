@@ -44,6 +44,7 @@ from fleet.world.events import EventLog
 from fleet.world.guard import RouterLost, RouterWatch, WorldGuard
 from fleet.world.lockstep import LockstepClock
 from fleet.world.process_faults import ProcessFaults, RobotLost
+from fleet.world.realtime import RealtimeClock
 from fleet.world.reports import RobotReports
 from fleet.world.roster import Roster
 from fleet.world.sensing import SensorSide
@@ -274,44 +275,11 @@ class WorldNode:
                           tick=self.first_tick)
 
     def _run_clock(self, sensors: SensorSide, startup_timeout: float) -> None:
-        dt = self.config.dt
         if self.config.clock == "lockstep":
             self.lockstep = LockstepClock(self, sensors, startup_timeout)
             self.lockstep.run()
             return
-        start = time.monotonic() - self.first_tick * dt
-        # Tick k - 1's rows are written once tick k's readings are out, while the robots
-        # compute, as the lockstep clock does: the readings wait for the step only (issue
-        # 14; at 50 and 100 robots the gain was within the noise, docs/performance.md).
-        record: Callable[[], None] | None = None
-
-        def write_rows() -> None:  # once: a failure while writing does not write again
-            nonlocal record
-            rows, record = record, None
-            if rows is not None:
-                rows()
-
-        try:
-            for k in range(self.first_tick, self.config.n_ticks):
-                t = k * dt
-                self.answers.open(k)
-                if not self.faults.quiet_at(t):
-                    write_rows()  # a process fault may end the world here: the rows first
-                self.faults.at(t, 0.0)
-                sensors.publish(self.backend.sense_arrays(k, t), k, t, self.roster.active)
-                write_rows()
-                # Realtime: answers to tick k arrive during the period; whatever is in by
-                # the next tick boundary applies over it.
-                self.wait(lambda: False, max(0.0, start + (k + 1) * dt - time.monotonic()))
-                pending = self.answers.close()
-                for robot in self.robot_ids:
-                    msg = pending.get(robot)
-                    if msg is None or msg.tick < k:
-                        self.stats.bump(self.stats.missing_commands, robot)
-                record = self.step.advance(k, t, pending, self.answers.take_frames())
-                self.ticks_done = k + 1
-        finally:
-            write_rows()  # the last tick's, or the one before a stop or a failure
+        RealtimeClock(self, sensors).run()
 
     def end_tick(self, pending: dict[int, Answer], t: float) -> None:
         self.step.step(self.answers.tick, t, pending, self.answers.take_frames())

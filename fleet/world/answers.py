@@ -39,7 +39,7 @@ class Answers:
         self._faults = faults
         self.in_links: dict[str, InLink] = {}  # by link name, made on a robot's first answer
         # Each robot's own keys, and its links' names, known up front: no key is parsed and
-        # no name formatted per answer (issue 14). Any other key is parsed, and refused.
+        # no name formatted per answer (issue 14). Any other key is parsed, as before.
         self.known_keys: dict[str, tuple[int, str]] = {
             **{keys.command(r): (r, command_link(r)) for r in robot_ids},
             **{keys.can_tx(r): (r, can_tx_link(r)) for r in robot_ids}}

@@ -28,7 +28,6 @@ from typing import Protocol
 import numpy as np
 
 from fleet.scenario.config import ScenarioConfig
-from fleet.wire.contract import CanMsg
 from fleet.world.answers import Answer
 from fleet.world.backend import Sensed, SkewedWorld, WorldBackend
 from fleet.world.events import EventLog
@@ -119,8 +118,7 @@ class Pipeline:
         step's readings are out)."""
         rows, size = self.rows, self.size
         for robot, msg in pending.items():
-            if not isinstance(msg, CanMsg):  # (a separable world has no CAN: never)
-                self.held.take(robot, msg)
+            self.step.hold(robot, msg)
         every = rows is self.every
         slots = (self.next if every else self.next[rows]) % size
         poses = self.world.truth()

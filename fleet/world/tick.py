@@ -143,9 +143,14 @@ class TickStep:
     def take_answer(self, robot: int, msg: Answer, ellipses: dict[int, float],
                     sent: dict[int, tuple[float, float]]) -> None:
         """A robot's answer: its wheels hold its command; its command as sent is recorded."""
+        self.hold(robot, msg)
+        self.note_sent(robot, msg, ellipses, sent)
+
+    def hold(self, robot: int, msg: Answer) -> None:
+        """The part of `take_answer` the step needs: the wheels hold the command (CAN
+        frames reach the wheels through their drivers instead)."""
         if not isinstance(msg, CanMsg):
             self.held.take(robot, msg)
-        self.note_sent(robot, msg, ellipses, sent)
 
     def note_sent(self, robot: int, msg: Answer, ellipses: dict[int, float],
                   sent: dict[int, tuple[float, float]]) -> None:

@@ -78,6 +78,48 @@ def test_write_then_read_round_trip_with_newline_line_ends(tmp_path: Path) -> No
     assert pair[layout.MAX_ELLIPSE] == 0.5
 
 
+def test_every_number_reads_back_as_the_float_that_was_recorded(tmp_path: Path) -> None:
+    """The rows' numbers are written in C in their shortest form (issue 14), NaN rows by the
+    csv module: whatever the magnitude (1e-300 to 1e300, subnormals, -0.0, exponents of one
+    digit and of three), float() of the field is the float recorded, bit for bit."""
+    config = load_config(PAPER)
+    rng = np.random.default_rng(7)
+    recorded = []
+    with RunRecorder(tmp_path, config) as recorder:
+        for k in range(200):
+            mantissa = rng.uniform(-1.0, 1.0, size=21)
+            values = (mantissa * 10.0 ** rng.integers(-300, 300, size=21)).tolist()
+            values[k % 21] = [0.0, -0.0, 5e-324, 1e-05, 1e16, 0.1][k % 6]
+            poses = np.array(values[:9]).reshape(3, 3)
+            applied = (np.array(values[9:12]), np.array(values[12:15]))
+            errors = (np.array(values[15:17]), np.array(values[17:19]))
+            ellipses = {2: values[19], 3: math.nan if k % 10 == 3 else values[20]}
+            sent = {2: (values[19], values[20]), 3: (values[20], values[19])}
+            t = k * config.dt
+            recorder.record_tick(t, TickRows.of(poses, applied, errors), ellipses, sent)
+            recorded.append((round(t, 9), poses, applied, errors, ellipses, sent))
+    states = read_table(tmp_path / layout.STATES_FILE, layout.STATES_COLUMNS)
+    errors_table = read_table(tmp_path / layout.ERRORS_FILE, layout.ERRORS_COLUMNS)
+    commands = read_table(tmp_path / layout.COMMANDS_FILE, layout.COMMANDS_COLUMNS)
+    assert len(states["t"]) == 600 and len(errors_table["t"]) == 400
+    for k, (t, poses, applied, errors, ellipses, sent) in enumerate(recorded):
+        rows = slice(3 * k, 3 * k + 3)
+        assert np.array_equal(states["t"][rows], [t] * 3)
+        for c, column in enumerate(("x", "y", "theta")):
+            assert np.array_equal(states[column][rows], poses[:, c]), (k, column)
+        assert np.array_equal(states["v"][rows], applied[0]) and np.array_equal(
+            states["w"][rows], applied[1])
+        pairs = slice(2 * k, 2 * k + 2)
+        assert np.array_equal(errors_table["x_err"][pairs], errors[0])
+        assert np.array_equal(errors_table["y_err"][pairs], errors[1])
+        assert np.array_equal(errors_table["ellipse"][pairs], [ellipses[2], ellipses[3]],
+                              equal_nan=True), k
+        assert np.array_equal(commands["v"][pairs], [sent[2][0], sent[3][0]])
+    assert states["y"][3] == 0.0 and np.signbit(states["y"][3])  # tick 1's -0.0
+    text = (tmp_path / layout.ERRORS_FILE).read_text()
+    assert "nan" in text and "null" not in text
+
+
 def test_a_cut_last_line_is_not_a_row(tmp_path: Path) -> None:
     _record(tmp_path)
     path = tmp_path / layout.ERRORS_FILE

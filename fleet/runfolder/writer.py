@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, NamedTuple
 
+import msgspec
 import numpy as np
 import yaml
 
@@ -54,6 +55,30 @@ class TickRows(NamedTuple):
 
 def _csv_writer(f: IO[str]) -> Any:
     return csv.writer(f, lineterminator=layout.CSV_LINE_END)
+
+
+_NUMBERS = msgspec.json.Encoder()
+_ROW_END = layout.CSV_LINE_END.encode()
+
+
+def _write_rows(f: IO[str], writer: Any, rows: list[list[Any]]) -> None:
+    """Rows of numbers as CSV lines, each number in its shortest round-trip form. msgspec's
+    JSON writer formats a float in C about 20x faster than `repr` (issue 14: 1.1 us a float
+    here, ~270 of them a tick at N = 20), with the same digits; only the exponent is spelt
+    otherwise (``1e-8`` for ``1e-08``, ``0.00001`` for ``1e-05``), which every float parser
+    reads as the same number. JSON has no NaN or infinity (they come out as ``null``):
+    rows with one are written by the csv module, as ``nan`` / ``inf``."""
+    if not rows:
+        return
+    try:
+        text = _NUMBERS.encode(rows)
+    except TypeError:  # a number msgspec does not know (a numpy scalar of another width)
+        text = b"null"
+    if b"null" in text:
+        writer.writerows(rows)
+        return
+    # [[a,b],[c,d]]: numbers only, so "],[" is always a row's end.
+    f.write((text[2:-2].replace(b"],[", _ROW_END) + _ROW_END).decode())
 
 
 @dataclass
@@ -120,16 +145,16 @@ class RunRecorder:
         none), and the commands as sent."""
         t = round(t, 9)
         self.record_commands(t, sent or {}, flush=False)
-        self._states.writerows(
+        _write_rows(self._states_file, self._states, [
             [t, robot.id, *pose, v_n, w_n] for robot, pose, v_n, w_n in zip(
-                self.config.robots, rows.poses, rows.v, rows.w))
+                self.config.robots, rows.poses, rows.v, rows.w)])
         errors = []
         for pair, x_n, y_n in zip(self.pairs, rows.x_err, rows.y_err):
             e = math.hypot(x_n, y_n)
             ellipse = ellipses.get(pair.follower, math.nan)
             pair.update(t, e, ellipse)
             errors.append([t, pair.leader, pair.follower, x_n, y_n, e, ellipse])
-        self._errors.writerows(errors)
+        _write_rows(self._errors_file, self._errors, errors)
         self._maybe_flush()
 
     def _maybe_flush(self) -> None:
@@ -147,8 +172,8 @@ class RunRecorder:
                         flush: bool = True) -> None:
         """The commands as the robots sent them at tick time t."""
         t = round(t, 9)
-        for robot, (v, w) in sorted(sent.items()):
-            self._commands.writerow([t, robot, v, w])
+        _write_rows(self._commands_file, self._commands,
+                    [[t, robot, v, w] for robot, (v, w) in sorted(sent.items())])
         if flush:
             self._maybe_flush()
 

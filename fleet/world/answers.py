@@ -192,5 +192,9 @@ class Answers:
         if into is None:
             into = self.in_links[link] = InLink(link, self._faults(link))
         if isinstance(msg, CanMsg):
-            return msgspec.structs.replace(msg, frames=into.receive(msg.frames, msg.t))
-        return msgspec.structs.replace(msg, commands=into.receive(msg.commands, msg.t))
+            frames = into.receive(msg.frames, msg.t)
+            return msg if frames is msg.frames else msgspec.structs.replace(msg, frames=frames)
+        commands = into.receive(msg.commands, msg.t)
+        # A link without faults hands the tuple back: no copy of the message then.
+        return msg if commands is msg.commands else msgspec.structs.replace(
+            msg, commands=commands)

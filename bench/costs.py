@@ -65,7 +65,8 @@ def robot_hop_us(number: int = 5000) -> dict[str, Any]:
 
 
 def world_record_us(n: int, number: int = 1000) -> dict[str, Any]:
-    """Per-tick ground-truth errors + `RunRecorder.record_tick` at N robots, microseconds."""
+    """Per-tick ground-truth errors + `RunRecorder.record_tick` (states, errors and the
+    commands as sent) at N robots, microseconds."""
     try:
         from bench.fleet_runs import column_config
         from fleet.runfolder.writer import RunRecorder, TickRows
@@ -73,10 +74,14 @@ def world_record_us(n: int, number: int = 1000) -> dict[str, Any]:
         from sim_world.kinematics import formation_errors_truth
 
         config = parse_config(column_config(n), f"<bench column {n}>")
-        poses = np.zeros((n, 3))
-        poses[:, 0] = -np.arange(n, dtype=float)
-        applied = (np.full(n, 0.3), np.zeros(n))  # as the shell holds them: arrays
-        ellipses = {r: 0.1 for r in range(1, n + 1)}
+        # Numbers of a real run's kind (17 significant digits, small errors): a float's text
+        # costs more than that of 0.0 or -1.0.
+        rng = np.random.default_rng(0)
+        poses = rng.normal(size=(n, 3))
+        poses[:, 0] -= np.arange(n, dtype=float)
+        applied = (rng.normal(0.3, 0.1, n), rng.normal(0.0, 0.1, n))  # arrays, as held
+        ellipses = {r: float(rng.random()) for r in range(1, n + 1)}
+        sent = {r: (float(v), float(w)) for r, v, w in zip(range(1, n + 1), *applied)}
         leaders = np.arange(n - 1)
         followers, d = leaders + 1, np.ones(n - 1)
         tick = [0]
@@ -88,7 +93,7 @@ def world_record_us(n: int, number: int = 1000) -> dict[str, Any]:
                     tick[0] += 1
                     errors = formation_errors_truth(poses, leaders, followers, d)
                     recorder.record_tick(tick[0] * 0.01, TickRows.of(poses, applied, errors),
-                                         ellipses)
+                                         ellipses, sent)
 
                 us = _per_call_us(one, number)
             finally:

@@ -205,7 +205,11 @@ def test_no_credentials_no_session_and_robot2_cannot_steer_robot1(
     assert any("Username(robot2)" in line and f"is unauthorized to Put (ingress) on {key}"
                in line for line in log.splitlines())
     denied = log.count(f"Using cached result: {zid} is unauthorized to Put (ingress) on {key}")
-    assert denied == puts and puts > 200, (denied, puts)  # one denial logged per put
+    # One denial logged per put that reached the router. The last pair may not: put as the
+    # world went away, it can still sit in the attacker's queue when its session closes
+    # (seen once in 1482 puts, 2026-12-22).
+    assert puts - 2 <= denied <= puts and puts > 200, (denied, puts)
+    assert f"{zid} is authorized to Put (ingress) on {key}" not in log
 
 
 def _openssl(*args: str, cwd: Path) -> None:

@@ -236,7 +236,11 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
                                     pass_fds=handed)
                 continue
             break
-        deadline = time.monotonic() + ROBOT_EXIT_GRACE_S
+        # The robots leave on their own once the world's end reaches them. A world that
+        # wrote no summary sent no end (it failed before its clock, or crashed): waiting
+        # for them would only add ROBOT_EXIT_GRACE_S to the failing run, so stop them now.
+        grace = ROBOT_EXIT_GRACE_S if read_summary(out_dir) is not None else 0.0
+        deadline = time.monotonic() + grace
         for child in fleet.running():
             if child.name in ("router", "recorder", "viewer", "forkserver"):
                 continue  # they serve until told to stop

@@ -197,5 +197,5 @@ def main(config: ScenarioConfig, robot_id: int, *, run_id: str, options: Session
     node = RobotNode(config, robot_id, Keys(run_id))
     if handle_signals:
         node.inbox.stop_on_signals()
-    with zenoh.open(make_config(options)) as session:
+    with node.inbox.session(make_config(options), startup_timeout) as session:
         node.run(session, startup_timeout)

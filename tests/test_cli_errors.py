@@ -3,6 +3,7 @@ stderr and its documented exit code (README "Exit codes"), never a traceback; no
 
 from __future__ import annotations
 
+import json
 import subprocess
 from pathlib import Path
 
@@ -116,3 +117,11 @@ def test_a_run_whose_world_cannot_listen_says_why(tmp_path: Path) -> None:
     assert "the world exited with 6" in first and endpoint in first and "in use" in first, \
         result.stderr
     assert "Traceback" not in result.stderr
+    # The robots were stopped, not killed. A world that failed sent no end, so `fleet run`
+    # stops them at once; and a robot whose Zenoh session is still in its handshake with
+    # that listener (no Zenoh there) hears the SIGTERM. Before: SIGKILLed after the 3 s
+    # grace, and listed as failures.
+    processes = json.loads((tmp_path / "out" / "summary.json").read_text())["processes"]
+    assert {name: code for name, code in processes.items() if name.startswith("robot")} \
+        == {"robot-1": "130", "robot-2": "130", "robot-3": "130"}, processes
+    assert "robot-" not in result.stderr

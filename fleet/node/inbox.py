@@ -8,15 +8,33 @@ safe from a signal handler and from Zenoh's callback threads alike.
 from __future__ import annotations
 
 import contextlib
+import logging
 import queue
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import zenoh
 
 from fleet.node.stop import install_stop_handlers
 
 Item = tuple[str, str, bytes]
+
+log = logging.getLogger("fleet.node")
+
+# s a session's close may take before the process goes on without it: below `fleet run`'s
+# grace between SIGTERM and SIGKILL (3 s), far above a close on loopback (milliseconds).
+CLOSE_GRACE_S = 2.0
+
+# Set once an open or a close was left waiting inside Zenoh: the process must then end
+# without the interpreter's shutdown, which aborts it ("FATAL: exception not rethrown") if
+# that call returns into Python meanwhile (`fleet/__main__.py`).
+_left_behind = threading.Event()
+
+
+def zenoh_left_behind() -> bool:
+    """Whether a Zenoh open or close of this process is still waiting in its thread."""
+    return _left_behind.is_set()
 
 
 class Inbox:
@@ -82,6 +100,79 @@ class Inbox:
                 early.append((kind, name, payload))
         return early
 
+    @contextlib.contextmanager
+    def session(self, conf: zenoh.Config, timeout: float) -> Iterator[zenoh.Session]:
+        """A Zenoh session that neither its opening nor its closing keeps from a stop.
+        Zenoh waits for a handshake inside Rust, where a signal cannot reach Python: while
+        it opens (a client whose router is not there yet), and while it closes with a
+        connect still in its handshake (a listener that is no Zenoh holds the endpoint: the
+        close waited for the handshake's 10 s time-out, and `fleet run` SIGKILLed the
+        robots). So `open_session` hears the stops, and the close is bounded by
+        CLOSE_GRACE_S."""
+        session = self.open_session(conf, timeout)
+        try:
+            yield session
+        finally:
+            close_within(session, CLOSE_GRACE_S)
+
+    def open_session(self, conf: zenoh.Config, timeout: float) -> zenoh.Session:
+        """`zenoh.open(conf)`, with the stop signals heard while it waits. Zenoh waits for a
+        handshake inside Rust, up to its connect timeout (a listener that is no Zenoh holds
+        the endpoint), and a signal reaches Python only once it returns; so it runs in a
+        thread of its own while this one waits on the inbox: KeyboardInterrupt on a stop,
+        TimeoutError after `timeout` s, Zenoh's own error re-raised here. A session
+        opened after a stop is closed at once; an open still waiting is left to the
+        process's end (a daemon thread: the process does not wait for it)."""
+        done: list[zenoh.Session | BaseException] = []
+        lock = threading.Lock()
+        stopped = False
+
+        def opener() -> None:
+            try:
+                result: zenoh.Session | BaseException = zenoh.open(conf)
+            except BaseException as exc:  # raised in the waiting thread instead
+                result = exc
+            with lock:
+                if stopped and isinstance(result, zenoh.Session):
+                    result.close()
+                    return
+                done.append(result)
+            self.queue.put(("opened", "", b""))
+
+        threading.Thread(target=opener, name="zenoh-open", daemon=True).start()
+        early: list[Item] = []
+        deadline = time.monotonic() + timeout
+        try:
+            while True:  # until the opener's item: it comes once `done` holds the result
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise TimeoutError(f"no Zenoh session after {timeout:g} s")
+                try:
+                    item = self.get(timeout=remaining)
+                except queue.Empty:
+                    continue
+                if item[0] == "stop":
+                    raise KeyboardInterrupt
+                if item[0] == "opened":
+                    break
+                early.append(item)
+        except BaseException:
+            with lock:
+                stopped = True
+                if not done:
+                    _left_behind.set()
+                for result in done:
+                    if isinstance(result, zenoh.Session):
+                        close_within(result, CLOSE_GRACE_S)
+            raise
+        finally:
+            for item in early:  # a signal's item, say: kept for the caller, in order
+                self.queue.put(item)
+        result = done[0]
+        if isinstance(result, BaseException):
+            raise result
+        return result
+
     def drain(self) -> list[Item]:
         """Every item queued now, in order, without waiting."""
         items: list[Item] = []
@@ -101,3 +192,24 @@ class Inbox:
             except queue.Empty:
                 break
         return False
+
+
+def close_within(session: zenoh.Session, grace: float) -> bool:
+    """`session.close()`, in a thread of its own, waited for `grace` s at most; False (and
+    a warning) if it was still closing then: the process goes on to its end, and the OS
+    closes the session's sockets (its peers see the link drop, as after a kill)."""
+    closed = threading.Event()
+
+    def closer() -> None:
+        try:
+            session.close()
+        finally:
+            closed.set()
+
+    threading.Thread(target=closer, name="zenoh-close", daemon=True).start()
+    if closed.wait(grace):
+        return True
+    _left_behind.set()
+    log.warning("the Zenoh session was still closing after %g s (a link in its handshake?): "
+                "left to the process's end", grace)
+    return False

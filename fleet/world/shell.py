@@ -295,7 +295,7 @@ def main(config: ScenarioConfig, *, run_id: str, out_dir: Path, options: Session
     if handle_signals:
         node.inbox.stop_on_signals()
     try:
-        with zenoh.open(make_config(options)) as session:
+        with node.inbox.session(make_config(options), startup_timeout) as session:
             return node.run(session, startup_timeout)
     except RunStopped as exc:  # before the clock started: nothing to summarise
         log.info("stopped by %s before the clock started", exc)

@@ -10,16 +10,17 @@ from __future__ import annotations
 import json
 import logging
 import os
-import queue
-import signal
 import sys
 from typing import TextIO
 
 import zenoh
 
+from fleet.node.inbox import Inbox
 from fleet.node.session import SessionOptions, make_config
 
 log = logging.getLogger("fleet.router")
+
+OPEN_TIMEOUT_S = 60.0  # a router listens and connects to nothing unless told: ms, normally
 
 
 def _init_zenoh_log(ready: TextIO | None) -> TextIO | None:
@@ -41,20 +42,20 @@ def main(options: SessionOptions, *, ready: TextIO | None = None,
          handle_signals: bool = True) -> int:
     """Route until SIGINT/SIGTERM; writes one JSON line to `ready` once it listens."""
     ready = _init_zenoh_log(ready)
-    stop: queue.SimpleQueue = queue.SimpleQueue()
+    inbox = Inbox()  # nothing but the stop signals comes in
     if handle_signals:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda signum, _frame: stop.put(signum))
+        inbox.stop_on_signals()
     router = SessionOptions("router", options.connect, options.listen, options.config_file)
-    with zenoh.open(make_config(router)) as session:
+    with inbox.session(make_config(router), OPEN_TIMEOUT_S) as session:
         zid = str(session.zid())
         log.info("router %s listening on %s", zid, list(options.listen) or "its config")
         if ready is not None:
             ready.write(json.dumps({"ready": True, "zid": zid,
                                     "listen": list(options.listen)}) + "\n")
             ready.flush()
-        signum = stop.get()
-        log.info("router stopping on %s", signal.Signals(signum).name)
+        while (item := inbox.queue.get())[0] != "stop":  # serves until told to stop
+            pass
+        log.info("router stopping on %s", item[1])
     return 0
 
 

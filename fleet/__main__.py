@@ -11,14 +11,7 @@ if inbox is not None and inbox.zenoh_left_behind():
     # A Zenoh open or close still waits in its thread (a stop came first): the
     # interpreter's shutdown would abort the process if it returned meanwhile. Everything
     # is written already; end here, as a forked robot does (fleet.forkserver).
-    import logging
-    import os
+    from fleet.node.stop import end_process
 
-    logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):
-            pass
-    os._exit(code)
+    end_process(code)
 sys.exit(code)

@@ -28,7 +28,6 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import json
-import logging
 import os
 import runpy
 import select
@@ -38,6 +37,8 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import IO, Any
+
+from fleet.node.stop import end_process
 
 PR_SET_CHILD_SUBREAPER = 36  # <linux/prctl.h>
 MODULE = "fleet.forkserver"
@@ -227,13 +228,7 @@ def _robot(go: int, argv: list[str], log: str, area: tuple[int, int]) -> None:
 
         traceback.print_exc()
     finally:
-        logging.shutdown()
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (OSError, ValueError):
-                pass
-        os._exit(code)
+        end_process(code)
 
 
 def _fork(argv: list[str], log: str, area: tuple[int, int]) -> int:
@@ -294,8 +289,7 @@ def main(argv: list[str]) -> int:
         out.flush()
     # Nothing to finalise (its robots are the launcher's): no interpreter shutdown of the
     # modules it preloaded, which would keep it among the run's processes for 0.1-0.2 s.
-    logging.shutdown()
-    os._exit(0)
+    end_process(0)
 
 
 if __name__ == "__main__":

@@ -5,6 +5,8 @@ is doing, for a bug report: `kill -USR1 <pid>`, `podman kill --signal USR1 <cont
 from __future__ import annotations
 
 import faulthandler
+import logging
+import os
 import signal
 import sys
 import threading
@@ -53,3 +55,17 @@ def _dump_stacks_on(sig: signal.Signals) -> None:
 def interrupt(_signal_name: str = "") -> NoReturn:
     """A stop callback for a main loop that unwinds on KeyboardInterrupt, as on Ctrl+C."""
     raise KeyboardInterrupt
+
+
+def end_process(code: int) -> NoReturn:
+    """End the process now, without the interpreter's shutdown: the logs and stdout/stderr
+    flushed, then `os._exit`. For a forked child, which must never return into its parent's
+    code, and for a process that left a Zenoh call waiting in a thread of its own, which the
+    shutdown aborts if the call returns meanwhile (`fleet.node.inbox`)."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):  # closed, or None (no stream at all)
+            pass
+    os._exit(code)

@@ -72,7 +72,7 @@ def _write_rows(f: IO[str], writer: Any, rows: list[list[Any]]) -> None:
         return
     try:
         text = _NUMBERS.encode(rows)
-    except TypeError:  # a number msgspec does not know (a numpy scalar of another width)
+    except TypeError:  # a number msgspec does not know (a numpy scalar: the rows are lists)
         text = b"null"
     if b"null" in text:
         writer.writerows(rows)

@@ -34,13 +34,30 @@ def test_key_expressions_match_as_zenoh_defines_them(pattern: str, key: str,
     assert key_matches(pattern, key) is expected
 
 
+class _StopsAt(RobotNode):
+    """A robot that is sent SIGTERM's stop as it handles its reading of tick `tick`: at a
+    tick of the run, whatever the machine's speed (in one process the 200 ticks can take
+    45 ms, less than a poll of the world's clock)."""
+
+    def __init__(self, *args: Any, tick: int, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.stop_tick = tick
+
+    def _handle(self, kind: str, key: str, payload: bytes) -> None:
+        super()._handle(kind, key, payload)
+        if kind == "sensor" and self.last_tick >= self.stop_tick and not self.done:
+            self.inbox.put("stop", "SIGTERM")
+            self.stop_tick = 1 << 62  # once
+
+
 def _run_in_process(config_path: Path, out: Path, duration: float,
-                    stop_robot: int | None = None) -> dict:
+                    stop_robot: int | None = None, stop_tick: int = 50) -> dict:
     config = load_config(config_path, {"duration": duration})
     keys = Keys("local")
     bus = LocalBus()
     world = WorldNode(config, SimWorld(config), keys, out, progress=None)
-    robots = [RobotNode(config, r.id, keys) for r in config.robots]
+    robots = [_StopsAt(config, r.id, keys, tick=stop_tick) if r.id == stop_robot
+              else RobotNode(config, r.id, keys) for r in config.robots]
     summary: dict = {}
     threads = [threading.Thread(target=lambda: summary.update(
         world.run(bus.session(), startup_timeout=10.0)), daemon=True)]
@@ -48,9 +65,6 @@ def _run_in_process(config_path: Path, out: Path, duration: float,
                 for node in robots]
     for thread in threads:
         thread.start()
-    if stop_robot is not None:
-        wait_until(lambda: world.answers.running, 20.0, "the world clock to start")
-        robots[stop_robot - 1].inbox.put("stop", "SIGTERM")
     for thread in threads:
         thread.join(timeout=60.0)
     bus.close()

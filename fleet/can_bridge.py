@@ -11,15 +11,16 @@ from __future__ import annotations
 import contextlib
 import logging
 import queue
-import signal
 import time
 from typing import Any
 
 import can
 import zenoh
 
+from fleet.node.inbox import stoppable_session
 from fleet.node.links import LinkCounters
-from fleet.node.session import MSGPACK, SessionOptions, make_config
+from fleet.node.session import MSGPACK, OBSERVER_OPEN_S, SessionOptions, make_config
+from fleet.node.stop import install_stop_handlers
 from fleet.scenario.config import ScenarioConfig
 from fleet.wire.can_codec import (
     CMD_GET_ENCODER_ESTIMATES,
@@ -136,8 +137,7 @@ def main(config: ScenarioConfig, robot_id: int, *, run_id: str, options: Session
     with can.Bus(interface=interface, channel=channel, **(bus_options or {})) as bus:
         bridge = CanBridge(config, robot_id, Keys(run_id), bus)
         if handle_signals:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda signum, _f: bridge.inbox.put(("stop", "", None)))
-        with zenoh.open(make_config(options)) as session:
+            install_stop_handlers(lambda name: bridge.inbox.put(("stop", name, None)))
+        with stoppable_session(bridge.inbox, make_config(options), OBSERVER_OPEN_S) as session:
             bridge.run(session, duration)
     return 0

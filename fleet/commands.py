@@ -14,7 +14,13 @@ from typing import TYPE_CHECKING, Any
 # Exit codes, distinct and documented in README.md ("Exit codes"): scripts tell a usage
 # mistake from a broken scenario from a failed run from an interrupted one.
 from fleet.exit_codes import EXIT_CONFIG
-from fleet.node.session import SessionOptions, options_from_args, robot_options, world_options
+from fleet.node.session import (
+    SessionOptions,
+    options_from_args,
+    robot_options,
+    world_options,
+    zenoh_problem,
+)
 from fleet.scenario.errors import ConfigError
 from fleet.scenario.runtime import ScenarioConfig
 
@@ -140,9 +146,14 @@ def cmd_robot(args: argparse.Namespace) -> int:
     config, _ = _load(args)
     if args.id == "auto":  # fleet.node.idclaim: the world hands out the id
         from fleet.node.idclaim import claim_over, default_claim_key
+        from fleet.node.stop import install_stop_handlers, interrupt
         key = args.claim_key or default_claim_key()
-        args.id = claim_over(robot_options(config.zenoh.world_endpoint, _session_options(
-            args, config)), args.run_id, key, args.startup_timeout)
+        restore = install_stop_handlers(interrupt)  # until the robot's own: exit 130
+        try:
+            args.id = claim_over(robot_options(config.zenoh.world_endpoint, _session_options(
+                args, config)), args.run_id, key, args.startup_timeout)
+        finally:
+            restore()
         logging.getLogger("fleet.robot").info("claim key %r: robot id %d", key, args.id)
     if not 1 <= args.id <= len(config.robots):
         raise ConfigError(args.config, "--id", f"the scenario has robots 1..{len(config.robots)}"
@@ -219,12 +230,15 @@ def cmd_status(args: argparse.Namespace) -> int:
         return EXIT_CONFIG
     import zenoh
 
+    from fleet.node.stop import install_stop_handlers, interrupt
+
+    install_stop_handlers(interrupt)  # a stop is heard while Zenoh waits: exit 130
     try:
         status = query_status(run_id, SessionOptions("client", connect, (), args.zenoh_config),
                               timeout=args.timeout)
-    except zenoh.ZError as exc:
-        print(f"error: cannot reach run {run_id} at {', '.join(connect)}: {exc}",
-              file=sys.stderr)
+    except (zenoh.ZError, TimeoutError) as exc:
+        print(f"error: cannot reach run {run_id} at {', '.join(connect)}: "
+              f"{zenoh_problem(exc)}", file=sys.stderr)
         return 1
     print(json.dumps(status, indent=2) if args.json else format_status(status))
     return 0 if status["world"] is not None else 1

@@ -19,6 +19,7 @@ from typing import IO
 
 from fleet import forkserver
 from fleet.node.children import start_fleet_child
+from fleet.node.stop import install_stop_handlers
 from fleet.runfolder.outdir import describe_exit
 
 STOP_GRACE_S = 3.0  # SIGTERM, then this long, then SIGKILL
@@ -181,12 +182,10 @@ class StopFlag:
 
     def __init__(self) -> None:
         self.signal: str | None = None
-        # Both, explicitly: a shell starting us in the background leaves SIGINT ignored.
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._on_signal)
+        install_stop_handlers(self._on_signal)
 
-    def _on_signal(self, signum: int, _frame: object) -> None:
-        self.signal = self.signal or signal.Signals(signum).name
+    def _on_signal(self, name: str) -> None:
+        self.signal = self.signal or name
 
     def check(self) -> None:
         if self.signal is not None:

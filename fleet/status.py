@@ -4,12 +4,12 @@ robot (its status queryable): last tick, last error, link counters."""
 from __future__ import annotations
 
 import json
+import queue
 from pathlib import Path
 from typing import Any
 
-import zenoh
-
-from fleet.node.session import SessionOptions, make_config
+from fleet.node.inbox import stoppable_session
+from fleet.node.session import OBSERVER_OPEN_S, SessionOptions, make_config
 from fleet.wire.keys import Keys
 
 
@@ -17,7 +17,8 @@ def query_status(run_id: str, options: SessionOptions, timeout: float = 1.0
                  ) -> dict[str, Any]:
     """Ask the network: which processes of the run are alive, and what the world says."""
     keys = Keys(run_id)
-    with zenoh.open(make_config(options)) as session:
+    with stoppable_session(queue.SimpleQueue(), make_config(options), OBSERVER_OPEN_S
+                           ) as session:
         alive = sorted(str(reply.ok.key_expr).removeprefix(f"{keys.prefix}/alive/")
                        for reply in session.liveliness().get(keys.alive_all(), timeout=timeout)
                        if reply.ok is not None)

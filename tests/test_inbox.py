@@ -71,3 +71,69 @@ def test_zenohs_own_refusal_is_raised_where_the_session_was_asked_for() -> None:
         with pytest.raises(zenoh.ZError, match="in use"):
             with Inbox().session(make_config(SessionOptions("peer", (), (taken,))), 30.0):
                 pass
+
+
+def _recording(path: Path) -> Path:
+    """A recording of one message, for `fleet replay` to publish."""
+    from fleet.mcap.format import SOURCE_DELETE, McapSink
+    from fleet.mcap.record import ZenohRecorder
+
+    with open(path, "wb") as stream:
+        sink = McapSink(stream)
+        ZenohRecorder("hole", sink).write_sample(SOURCE_DELETE, "fleet/hole/world/control",
+                                                 b"", time.time_ns())
+        sink.finish()
+    return path
+
+
+# Every program of the fleet that opens Zenoh, by how it ends on a stop that comes while
+# its session waits on the black hole: 130 if the session never opened (a client) or the
+# program was still starting (the id claim), 0 if it was serving (a peer's session opens,
+# its connect stays in the handshake) and a stop is its normal end.
+OBSERVERS = {
+    "status client": (["status", "--run-id", "hole"], 130),
+    "record peer": (["record", "--run-id", "hole", "--out", "{tmp}/r.mcap"], 0),
+    "record client": (["record", "--run-id", "hole", "--out", "{tmp}/r.mcap",
+                       "--mode", "client"], 130),
+    "view peer": (["view", "--run-id", "hole", "--port", "0"], 0),
+    "view client": (["view", "--run-id", "hole", "--port", "0", "--mode", "client"], 130),
+    "replay client": (["replay", "{tmp}/one.mcap", "--run-id", "hole", "--mode", "client"],
+                      130),
+    "can-bridge peer": (["can-bridge", "configs/paper_can.yaml", "--id", "2", "--interface",
+                         "virtual", "--channel", "hole", "--run-id", "hole"], 0),
+    "can-bridge client": (["can-bridge", "configs/paper_can.yaml", "--id", "2",
+                           "--interface", "virtual", "--channel", "hole", "--run-id", "hole",
+                           "--mode", "client"], 130),
+    "id claim peer": (["robot", str(PAPER), "--id", "auto", "--run-id", "hole"], 130),
+    "id claim client": (["robot", str(PAPER), "--id", "auto", "--run-id", "hole",
+                         "--mode", "client"], 130),
+}
+
+
+@pytest.mark.parametrize(("name", "sig"), [
+    pytest.param(name, sig, id=f"{name}, {sig.name}") for name, sig in
+    ((name, (signal.SIGINT, signal.SIGTERM)[n % 2]) for n, name in enumerate(sorted(OBSERVERS)))])
+def test_every_zenoh_program_stops_while_its_session_waits(
+        black_hole: str, tmp_path: Path, name: str, sig: signal.Signals) -> None:
+    """Before, these waited out Zenoh's 10 s handshake (8.6 s after the signal), and a
+    client recorder or viewer did not stop at all: SIGKILLed after 15 s. (Each program
+    gets one of the two signals; one handler serves both, `fleet.node.stop`.)"""
+    _recording(tmp_path / "one.mcap")
+    args, code = OBSERVERS[name]
+    process = subprocess.Popen(
+        fleet_cmd(*(a.format(tmp=tmp_path) for a in args), "--connect", black_hole),
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        time.sleep(1.5)  # in the handshake by now
+        assert process.poll() is None, process.stderr.read() if process.stderr else ""
+        sent = time.monotonic()
+        process.send_signal(sig)
+        _, err = process.communicate(timeout=8)
+        took = time.monotonic() - sent
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.returncode == code, err
+    assert took < 6.0, f"{took:.1f} s after {sig.name}"  # the close's 2 s grace, and margin
+    assert "FATAL" not in err and "Traceback" not in err, err

@@ -84,3 +84,36 @@ def test_the_world_shell_class_is_thin() -> None:
     node = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "WorldNode")
     assert node.end_lineno is not None
     assert node.end_lineno - node.lineno + 1 <= MAX_SHELL_CLASS_LINES
+
+
+def _calls(attr: str, of: str) -> dict[str, list]:
+    """Every call `of.attr(...)` in the packages, by module path: the nodes."""
+    import ast
+
+    found: dict[str, list] = {}
+    for name in PACKAGES:
+        for path in (ROOT / name).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                        and node.func.attr == attr and isinstance(node.func.value, ast.Name)
+                        and node.func.value.id == of):
+                    found.setdefault(str(path.relative_to(ROOT)), []).append(node)
+    return found
+
+
+def test_every_program_opens_zenoh_one_way() -> None:
+    """`fleet.node.inbox.stoppable_session`: a stop is heard while Zenoh opens or closes
+    (a `zenoh.open` of its own waited out a 10 s handshake before its process heard one)."""
+    assert set(_calls("open", "zenoh")) == {"fleet/node/inbox.py"}
+
+
+def test_every_stop_handler_is_installed_one_way() -> None:
+    """`fleet.node.stop.install_stop_handlers`: both signals, a stack dump on SIGUSR1. What
+    else sets a handler only puts a default back or ignores a signal."""
+    import ast
+
+    defaults = {"SIG_IGN", "SIG_DFL", "default_int_handler"}
+    own = {path for path, nodes in _calls("signal", "signal").items() for node in nodes
+           if not (len(node.args) == 2 and isinstance(node.args[1], ast.Attribute)
+                   and node.args[1].attr in defaults)}
+    assert own == {"fleet/node/stop.py"}

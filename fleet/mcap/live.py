@@ -27,8 +27,10 @@ from foxglove.websocket import ChannelView, Client, ServerListener, WebSocketSer
 
 from fleet.mcap import foxglove_view as view
 from fleet.mcap.options import DEFAULT_PORT, HOST
+from fleet.node.inbox import stoppable_session
 from fleet.node.session import (
     OBSERVER_CONNECT_S,
+    OBSERVER_OPEN_S,
     SessionOptions,
     make_config,
     options_from_args,
@@ -150,8 +152,8 @@ def main(run_id: str, options: SessionOptions, *, port: int = DEFAULT_PORT,
     server: WebSocketServer | None = None
     dropped = 0
     try:
-        with zenoh.open(wait_for_endpoints(make_config(options), OBSERVER_CONNECT_S)
-                       ) as session, contextlib.ExitStack() as stack:
+        with stoppable_session(inbox, wait_for_endpoints(make_config(options), OBSERVER_CONNECT_S),
+                               OBSERVER_OPEN_S) as session, contextlib.ExitStack() as stack:
             for expr in (keys.truth(), keys.all_can_tx(), f"{keys.prefix}/robot/*/can/rx",
                          keys.control()):
                 stack.enter_context(session.declare_subscriber(expr, on_sample))

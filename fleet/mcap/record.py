@@ -39,8 +39,10 @@ from fleet.mcap.format import (
     schema_name_for,
     sim_time_ns,
 )
+from fleet.node.inbox import stoppable_session
 from fleet.node.session import (
     OBSERVER_CONNECT_S,
+    OBSERVER_OPEN_S,
     SessionOptions,
     make_config,
     options_from_args,
@@ -127,7 +129,7 @@ def main(run_id: str, options: SessionOptions, out_path: Path, *,
         sink = McapSink(stream, chunk_size)
         recorder = ZenohRecorder(run_id, sink)
         try:
-            with zenoh.open(recorder_config(options)) as session:
+            with stoppable_session(inbox, recorder_config(options), OBSERVER_OPEN_S) as session:
                 with contextlib.ExitStack() as stack:
                     enter = stack.enter_context
                     enter(session.declare_subscriber(f"{keys.prefix}/**", on_sample))

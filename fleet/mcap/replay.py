@@ -27,7 +27,9 @@ from pathlib import Path
 import zenoh
 
 from fleet.mcap.format import SOURCE_DELETE, ZENOH_SOURCES, Record, iter_records
+from fleet.node.inbox import stoppable_session
 from fleet.node.session import (
+    OBSERVER_OPEN_S,
     SessionOptions,
     make_config,
     options_from_args,
@@ -82,7 +84,8 @@ def main(mcap_path: Path | str, options: SessionOptions, *, run_id: str | None =
             inbox.put(("matched" if status.matching else "unmatched", key))
         return callback
 
-    with zenoh.open(make_config(options)) as session, contextlib.ExitStack() as stack:
+    with stoppable_session(inbox, make_config(options), OBSERVER_OPEN_S) as session, \
+            contextlib.ExitStack() as stack:
         enter = stack.enter_context
         publishers: dict[str, zenoh.Publisher] = {}
         matched: set[str] = set()

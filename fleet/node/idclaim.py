@@ -14,6 +14,7 @@ asking at the same moment never get one id.
 from __future__ import annotations
 
 import json
+import queue
 import socket
 import threading
 import time
@@ -21,6 +22,7 @@ from collections.abc import Callable, Sequence
 
 import zenoh
 
+from fleet.node.inbox import stoppable_session
 from fleet.node.session import JSON, SessionOptions, make_config
 from fleet.wire.keys import Keys
 
@@ -118,5 +120,5 @@ def claim_id(session: zenoh.Session, keys: Keys, claim_key: str, timeout: float)
 
 def claim_over(options: SessionOptions, run_id: str, claim_key: str, timeout: float) -> int:
     """`claim_id` in a session of its own, closed before the robot opens its own."""
-    with zenoh.open(make_config(options)) as session:
+    with stoppable_session(queue.SimpleQueue(), make_config(options), timeout) as session:
         return claim_id(session, Keys(run_id), claim_key, timeout)

@@ -100,78 +100,14 @@ class Inbox:
                 early.append((kind, name, payload))
         return early
 
-    @contextlib.contextmanager
-    def session(self, conf: zenoh.Config, timeout: float) -> Iterator[zenoh.Session]:
-        """A Zenoh session that neither its opening nor its closing keeps from a stop.
-        Zenoh waits for a handshake inside Rust, where a signal cannot reach Python: while
-        it opens (a client whose router is not there yet), and while it closes with a
-        connect still in its handshake (a listener that is no Zenoh holds the endpoint: the
-        close waited for the handshake's 10 s time-out, and `fleet run` SIGKILLed the
-        robots). So `open_session` hears the stops, and the close is bounded by
-        CLOSE_GRACE_S."""
-        session = self.open_session(conf, timeout)
-        try:
-            yield session
-        finally:
-            close_within(session, CLOSE_GRACE_S)
+    def session(self, conf: zenoh.Config, timeout: float
+                ) -> contextlib.AbstractContextManager[zenoh.Session]:
+        """`stoppable_session` over this inbox's queue."""
+        return stoppable_session(self.queue, conf, timeout)
 
     def open_session(self, conf: zenoh.Config, timeout: float) -> zenoh.Session:
-        """`zenoh.open(conf)`, with the stop signals heard while it waits. Zenoh waits for a
-        handshake inside Rust, up to its connect timeout (a listener that is no Zenoh holds
-        the endpoint), and a signal reaches Python only once it returns; so it runs in a
-        thread of its own while this one waits on the inbox: KeyboardInterrupt on a stop,
-        TimeoutError after `timeout` s, Zenoh's own error re-raised here. A session
-        opened after a stop is closed at once; an open still waiting is left to the
-        process's end (a daemon thread: the process does not wait for it)."""
-        done: list[zenoh.Session | BaseException] = []
-        lock = threading.Lock()
-        stopped = False
-
-        def opener() -> None:
-            try:
-                result: zenoh.Session | BaseException = zenoh.open(conf)
-            except BaseException as exc:  # raised in the waiting thread instead
-                result = exc
-            with lock:
-                if stopped and isinstance(result, zenoh.Session):
-                    result.close()
-                    return
-                done.append(result)
-            self.queue.put(("opened", "", b""))
-
-        threading.Thread(target=opener, name="zenoh-open", daemon=True).start()
-        early: list[Item] = []
-        deadline = time.monotonic() + timeout
-        try:
-            while True:  # until the opener's item: it comes once `done` holds the result
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise TimeoutError(f"no Zenoh session after {timeout:g} s")
-                try:
-                    item = self.get(timeout=remaining)
-                except queue.Empty:
-                    continue
-                if item[0] == "stop":
-                    raise KeyboardInterrupt
-                if item[0] == "opened":
-                    break
-                early.append(item)
-        except BaseException:
-            with lock:
-                stopped = True
-                if not done:
-                    _left_behind.set()
-                for result in done:
-                    if isinstance(result, zenoh.Session):
-                        close_within(result, CLOSE_GRACE_S)
-            raise
-        finally:
-            for item in early:  # a signal's item, say: kept for the caller, in order
-                self.queue.put(item)
-        result = done[0]
-        if isinstance(result, BaseException):
-            raise result
-        return result
+        """`open_stoppable` over this inbox's queue."""
+        return open_stoppable(self.queue, conf, timeout)
 
     def drain(self) -> list[Item]:
         """Every item queued now, in order, without waiting."""
@@ -192,6 +128,86 @@ class Inbox:
             except queue.Empty:
                 break
         return False
+
+
+@contextlib.contextmanager
+def stoppable_session(items: queue.SimpleQueue, conf: zenoh.Config, timeout: float
+                      ) -> Iterator[zenoh.Session]:
+    """A Zenoh session that neither its opening nor its closing keeps from a stop: the one
+    way every process of the fleet opens Zenoh (world, robots, router, recorder, viewer,
+    replay, status, CAN bridge, id claim). Zenoh waits for a handshake inside Rust, where a
+    signal cannot reach Python: while it opens (a client whose router is not there yet),
+    and while it closes with a connect still in its handshake (a listener that is no Zenoh
+    holds the endpoint: the close waited for the handshake's 10 s time-out, and `fleet run`
+    SIGKILLed the robots). So `open_stoppable` hears the stops, and the close is bounded by
+    CLOSE_GRACE_S."""
+    session = open_stoppable(items, conf, timeout)
+    try:
+        yield session
+    finally:
+        close_within(session, CLOSE_GRACE_S)
+
+
+def open_stoppable(items: queue.SimpleQueue, conf: zenoh.Config, timeout: float
+                   ) -> zenoh.Session:
+    """`zenoh.open(conf)`, with the stops heard while it waits. Zenoh waits for a handshake
+    inside Rust, up to its connect timeout (a listener that is no Zenoh holds the
+    endpoint), and a signal reaches Python only once it returns; so it runs in a thread of
+    its own while this one waits on `items`, the process's queue of tuples whose first
+    element is their kind: KeyboardInterrupt on a ``("stop", ...)`` item (or from a signal
+    handler that raises it, `fleet.node.stop.interrupt`), TimeoutError after `timeout` s,
+    Zenoh's own error re-raised here. The other items that come meanwhile are put back, in
+    order. A session opened after a stop is closed at once; an open still waiting is left
+    to the process's end (a daemon thread: the process does not wait for it)."""
+    done: list[zenoh.Session | BaseException] = []
+    lock = threading.Lock()
+    stopped = False
+
+    def opener() -> None:
+        try:
+            result: zenoh.Session | BaseException = zenoh.open(conf)
+        except BaseException as exc:  # raised in the waiting thread instead
+            result = exc
+        with lock:
+            if stopped and isinstance(result, zenoh.Session):
+                result.close()
+                return
+            done.append(result)
+        items.put(("opened", "", b""))
+
+    threading.Thread(target=opener, name="zenoh-open", daemon=True).start()
+    early: list[tuple[object, ...]] = []
+    deadline = time.monotonic() + timeout
+    try:
+        while True:  # until the opener's item: it comes once `done` holds the result
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise TimeoutError(f"no Zenoh session after {timeout:g} s")
+            try:
+                item = items.get(timeout=remaining)
+            except queue.Empty:
+                continue
+            if item[0] == "stop":
+                raise KeyboardInterrupt
+            if item[0] == "opened":
+                break
+            early.append(item)
+    except BaseException:
+        with lock:
+            stopped = True
+            if not done:
+                _left_behind.set()
+            for result in done:
+                if isinstance(result, zenoh.Session):
+                    close_within(result, CLOSE_GRACE_S)
+        raise
+    finally:
+        for item in early:  # a signal's item, say: kept for the caller, in order
+            items.put(item)
+    result = done[0]
+    if isinstance(result, BaseException):
+        raise result
+    return result
 
 
 def close_within(session: zenoh.Session, grace: float) -> bool:

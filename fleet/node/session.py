@@ -169,6 +169,10 @@ def make_config(options: SessionOptions) -> zenoh.Config:
 
 
 OBSERVER_CONNECT_S = 20.0  # how long a recorder or viewer waits for the world to listen
+# s an observer's session may take to open (`fleet.node.inbox.stoppable_session`): past
+# Zenoh's own connect time-out and one handshake (10 s), so that Zenoh's error, which
+# names the endpoint, is the one the user sees.
+OBSERVER_OPEN_S = OBSERVER_CONNECT_S + 10.0
 
 
 def wait_for_endpoints(conf: zenoh.Config, timeout_s: float) -> zenoh.Config:

@@ -276,3 +276,27 @@ def test_mcap_decodes_the_can_frames_per_node(tmp_path: Path,
                 rev_s = (v + sign * w * wheels.L / 2) / wheels.r / (2 * math.pi)
                 assert frame["robot"] == spec.id and frame["direction"] == "tx"
                 assert frame["Input_Vel"] == pytest.approx(rev_s, rel=1e-6, abs=1e-6)
+
+
+def test_a_viewer_on_any_free_port_names_the_port_it_serves_on() -> None:
+    """`--port 0`: the ready line names a real port (it said 0, which no client can use);
+    the server itself starts with the run's first tick."""
+    import signal
+    import subprocess
+
+    from fleet_helpers import fleet_cmd
+
+    viewer = subprocess.Popen(fleet_cmd("view", "--run-id", "anyport", "--port", "0",
+                                        "--ready-line"),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert viewer.stdout is not None
+        ready = json.loads(viewer.stdout.readline())
+        viewer.send_signal(signal.SIGTERM)
+        _, err = viewer.communicate(timeout=10)
+    finally:
+        if viewer.poll() is None:
+            viewer.kill()
+            viewer.wait()
+    assert 0 < ready["port"] < 65536 and ready["ready"] == f"ws://127.0.0.1:{ready['port']}"
+    assert viewer.returncode == 0, err

@@ -32,6 +32,7 @@ from fleet.node.session import (
     OBSERVER_CONNECT_S,
     OBSERVER_OPEN_S,
     SessionOptions,
+    free_loopback_port,
     make_config,
     options_from_args,
     wait_for_endpoints,
@@ -114,8 +115,6 @@ def convert(keys: Keys, key: str, payload: bytes) -> list[view.ViewMessage]:
 def _port_free(port: int) -> bool:
     """Whether `port` can be bound on 127.0.0.1 now: the server binds it later (after the
     first tick), so a taken port must fail here, before the run starts."""
-    if port == 0:
-        return True
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -136,6 +135,8 @@ def main(run_id: str, options: SessionOptions, *, port: int = DEFAULT_PORT,
     is advertised at once, and foxglove-sdk 0.30 can refuse a subscription that answers
     that advertisement immediately: "unknown channel".)"""
     keys = Keys(run_id)
+    if port == 0:  # any free port, drawn now: the address `ready` names is the real one
+        port = free_loopback_port()
     if not _port_free(port):
         log.error("cannot serve on %s:%d: the port is taken", HOST, port)
         return EXIT_NO_SERVER

@@ -158,7 +158,8 @@ def _wait_tokens(inbox: queue.SimpleQueue, recorder: ZenohRecorder, wanted: set[
     deadline = time.monotonic() + timeout
     while not seen >= wanted:
         item = get_until(inbox, deadline)
-        if item is None:
+        # (a stream of samples, each queued before the last is written, ends it on time too)
+        if item is None or time.monotonic() > deadline:
             raise TimeoutError(f"recorder: no liveliness token {sorted(wanted - seen)} "
                                f"after {timeout:g} s")
         if item[0] == "stop":

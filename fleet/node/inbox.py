@@ -105,10 +105,6 @@ class Inbox:
         """`stoppable_session` over this inbox's queue."""
         return stoppable_session(self.queue, conf, timeout)
 
-    def open_session(self, conf: zenoh.Config, timeout: float) -> zenoh.Session:
-        """`open_stoppable` over this inbox's queue."""
-        return open_stoppable(self.queue, conf, timeout)
-
     def drain(self) -> list[Item]:
         """Every item queued now, in order, without waiting."""
         items: list[Item] = []

@@ -35,9 +35,10 @@ def test_key_expressions_match_as_zenoh_defines_them(pattern: str, key: str,
 
 
 class _StopsAt(RobotNode):
-    """A robot that is sent SIGTERM's stop as it handles its reading of tick `tick`: at a
-    tick of the run, whatever the machine's speed (in one process the 200 ticks can take
-    45 ms, less than a poll of the world's clock)."""
+    """A robot that stops as SIGTERM stops it (`_handle("stop")`), once it has answered its
+    reading of tick `tick`, in the callback itself: so at that tick whatever the machine's
+    speed (in one process the 200 ticks can take 45 ms, less than a poll of the world's
+    clock, and less than the main thread may take to wake for an inbox item)."""
 
     def __init__(self, *args: Any, tick: int, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -46,8 +47,7 @@ class _StopsAt(RobotNode):
     def _handle(self, kind: str, key: str, payload: bytes) -> None:
         super()._handle(kind, key, payload)
         if kind == "sensor" and self.last_tick >= self.stop_tick and not self.done:
-            self.inbox.put("stop", "SIGTERM")
-            self.stop_tick = 1 << 62  # once
+            super()._handle("stop", "SIGTERM", b"")
 
 
 def _run_in_process(config_path: Path, out: Path, duration: float,
@@ -87,7 +87,7 @@ def test_an_in_process_run_equals_the_distributed_run(tmp_path: Path) -> None:
 def test_a_robot_that_stops_is_lost_and_the_world_goes_on(tmp_path: Path) -> None:
     summary = _run_in_process(PAPER, tmp_path / "local", 2.0, stop_robot=3)
     assert summary["outcome"] == "robot_lost"
-    assert "robot 3" in summary["error"]
+    assert summary["error"].startswith("robot 3 left at t=0.510 s (tick 51)"), summary["error"]
     assert summary["ticks_completed"] == 200
 
 

@@ -236,15 +236,17 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
                                     pass_fds=handed)
                 continue
             break
-        # The robots leave on their own once the world's end reaches them. A world that
-        # wrote no summary sent no end (it failed before its clock, or crashed): waiting
-        # for them would only add ROBOT_EXIT_GRACE_S to the failing run, so stop them now.
-        grace = ROBOT_EXIT_GRACE_S if read_summary(out_dir) is not None else 0.0
-        deadline = time.monotonic() + grace
+        # The robots leave on their own once the world's end reaches them: those whose
+        # final counters the world got (`robots_reporting`) heard it. The others cannot
+        # leave on their own (a world that wrote no summary sent no end; a lost router
+        # carries none): waiting for them would only add ROBOT_EXIT_GRACE_S to the run, so
+        # `fleet.stop` stops them now, with the router, recorder and viewer.
+        summary = read_summary(out_dir) or {}
+        heard = {f"robot-{robot}" for robot in summary.get("robots_reporting", ())}
+        deadline = time.monotonic() + ROBOT_EXIT_GRACE_S
         for child in fleet.running():
-            if child.name in ("router", "recorder", "viewer", "forkserver"):
-                continue  # they serve until told to stop
-            while child.process.poll() is None and time.monotonic() < deadline:
+            while (child.name in heard and child.process.poll() is None
+                   and time.monotonic() < deadline):
                 stop.check()
                 wait_briefly(child.process)
     except Abort as exc:

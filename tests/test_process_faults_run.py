@@ -159,8 +159,10 @@ def test_a_killed_router_stops_the_world_with_an_honest_outcome(tmp_path: Path) 
     assert "lost its router" in summary["error"]
     assert summary["ticks_completed"] < 60_000  # it stopped, not ticked on to the end
     assert summary["processes"]["router"] == "-9 (SIGKILL)"
-    # The robots never heard the end: the launcher stops them after its grace period.
-    assert elapsed < 12.0
+    # The robots never heard the end, so nobody waits for their counters or for them to
+    # leave on their own: it took 7.1 s of those two time-outs (2 + 5 s), now 0.1 s here.
+    assert elapsed < 5.0
+    assert summary["robots_reporting"] == []
     assert not any(is_running(p) for p in pids)
 
 

@@ -231,12 +231,15 @@ class WorldNode:
                 with self.lock:  # after a callback's step, if one is under way
                     self.answers.running = False
                 sim_wall = time.monotonic() - t_sim
-            reporting = set(self.robot_ids) & self.roster.alive  # those alive answer at once
             self.guard.sent_end = True  # the control messages heard from now on are ours
             self.reports.links.clear()  # a robot's mid-run report is not its final one
             wired.control.put(encode_control(ControlMsg("end", self.answers.tick)))
+            # Every robot still alive answers at once; one that leaves meanwhile (each of
+            # them when the router goes) is not waited for.
+            ids = set(self.robot_ids)
             with contextlib.suppress(RunStopped, RobotLost):
-                self.wait(lambda: set(self.reports.links) >= reporting, STATS_TIMEOUT_S)
+                self.wait(lambda: set(self.reports.links) >= ids & self.roster.alive,
+                          STATS_TIMEOUT_S)
             summary = build_summary(
                 outcome=outcome, error=error, ticks_done=self.ticks_done,
                 ticks_planned=self.config.n_ticks, dt=self.config.dt,

@@ -219,3 +219,24 @@ def test_partial_summary_is_none_or_a_clear_error(tmp_path: Path) -> None:
         read_summary(tmp_path, strict=True)
     (tmp_path / layout.SUMMARY_FILE).write_text(json.dumps({"outcome": "completed"}))
     assert read_summary(tmp_path, strict=True) == {"outcome": "completed"}
+
+
+def test_what_a_failed_process_said_last_is_no_routine_record(tmp_path: Path) -> None:
+    """`fleet run` quotes it when the world dies without a summary: at --log-level info the
+    last line was whatever the world was doing ("all robots alive ..."), not a cause."""
+    from fleet.runfolder.outdir import last_log_line
+
+    log = tmp_path / "world.log"
+    log.write_text(
+        "2026-12-24 05:50:42,001 world fleet.world INFO waiting for robots [1, 2, 3]\n"
+        "2026-12-24 05:50:42,002 world fleet.world WARNING tick 4: no answer from [2]\n"
+        "2026-12-24 05:50:42,790 world fleet.world INFO all robots alive after 0.032 s\n"
+        "2026-12-24 05:50:42,791 world fleet.world DEBUG tick 5\n\n")
+    assert last_log_line(log) == \
+        "2026-12-24 05:50:42,002 world fleet.world WARNING tick 4: no answer from [2]"
+    log.write_text("2026-12-24 05:50:42,001 world fleet.world INFO waiting for robots\n"
+                   "error: zenoh: Can not create a new TCP listener bound to ...\n")
+    assert last_log_line(log) == "error: zenoh: Can not create a new TCP listener bound to ..."
+    log.write_text("2026-12-24 05:50:42,001 world fleet.world INFO waiting for robots\n")
+    assert last_log_line(log) is None
+    assert last_log_line(tmp_path / "none.log") is None

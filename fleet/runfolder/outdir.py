@@ -60,17 +60,29 @@ def describe_exit(code: int | None) -> str:
     return str(code)
 
 
+# The levels of a log record that tell of no trouble. A record is "<date> <time> <process>
+# <logger> <LEVEL> <message>" (`fleet.node.logs`); other lines are a program's own words.
+ROUTINE_LEVELS = frozenset({"INFO", "DEBUG"})
+
+
 def last_log_line(path: Path, limit: int = 4096) -> str | None:
-    """The last non-empty line of a process's log (from its last `limit` bytes): what a
-    process that failed said last, e.g. its one-line error."""
+    """The last line of a process's log (from its last `limit` bytes) that is no routine
+    record: what a process that failed said last, e.g. its one-line error or a warning.
+    (At `--log-level info` the last line of a killed world is whatever it was doing.)"""
     try:
         with open(path, "rb") as f:
             f.seek(max(0, f.seek(0, 2) - limit))
             tail = f.read().decode(errors="replace")
     except OSError:
         return None
-    lines = [line.strip() for line in tail.splitlines() if line.strip()]
+    lines = [line.strip() for line in tail.splitlines() if line.strip()
+             and not _routine(line)]
     return lines[-1] if lines else None
+
+
+def _routine(line: str) -> bool:
+    fields = line.split(maxsplit=5)
+    return len(fields) > 4 and fields[4] in ROUTINE_LEVELS
 
 
 def read_summary(out_dir: Path) -> dict[str, Any] | None:

@@ -35,7 +35,7 @@ from fleet.runfolder.outdir import (
     claim,
     close_summary,
     describe_exit,
-    last_log_line,
+    last_words,
     read_summary,
 )
 from fleet.scenario.config import ConfigError, ScenarioConfig
@@ -170,7 +170,8 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
             # (a fork server that fails costs only speed: robots start without it)
             if child is not world and code is not None and child.name != "forkserver":
                 raise Abort("startup_failed", f"{child.name} exited with "
-                                               f"{describe_exit(code)} during start-up "
+                                               f"{describe_exit(code)} during start-up"
+                                               f"{last_words(code, child.log_path)} "
                                                f"(log: {child.log_path})")
 
     def start_robot(robot_id: int) -> None:
@@ -277,11 +278,10 @@ def _close(out_dir: Path, config: ScenarioConfig, fleet: Fleet, world: Child | N
     elif world is None or world.process.returncode is None:
         outcome, error = "world_failed", "the world did not exit"
     else:
-        said = last_log_line(world.log_path)
-        outcome, error = "world_failed", (f"the world exited with "
-                                          f"{describe_exit(world.process.returncode)} and "
-                                          f"wrote no summary{': ' + said if said else ''} "
-                                          f"(log: {world.log_path})")
+        code = world.process.returncode
+        outcome, error = "world_failed", (
+            f"the world exited with {describe_exit(code)} and wrote no summary"
+            f"{last_words(code, world.log_path)} (log: {world.log_path})")
     final = outcome if summary is None else summary.get("outcome")
     # A child that the user's SIGINT ended (130) after the world completed is no failure:
     # the run's outcome stands, and the exit code agrees with it.

@@ -20,7 +20,7 @@ from typing import IO
 from fleet import forkserver
 from fleet.node.children import start_fleet_child
 from fleet.node.stop import install_stop_handlers
-from fleet.runfolder.outdir import describe_exit
+from fleet.runfolder.outdir import describe_exit, last_words
 
 STOP_GRACE_S = 3.0  # SIGTERM, then this long, then SIGKILL
 POLL_S = 0.05  # how often the launcher looks at its children and at the signal flag
@@ -132,8 +132,8 @@ class Fleet:
                     stopped or id(child) in self.terminated):
                 continue
             if code not in (0, None):
-                out.append(f"{child.name} exited with {describe_exit(code)} "
-                           f"(log: {child.log_path})")
+                out.append(f"{child.name} exited with {describe_exit(code)}"
+                           f"{last_words(code, child.log_path)} (log: {child.log_path})")
         return out
 
     def exits(self) -> dict[str, str]:
@@ -208,17 +208,25 @@ def start_and_wait_ready(fleet: Fleet, name: str, args: list[str],
                      daemon=True).start()
     deadline = time.monotonic() + READY_TIMEOUT_S
     line: bytes | None = None
-    while line is None and time.monotonic() < deadline:
+    ended = False  # its stdout closed: the child is ending
+    while line is None and not ended and time.monotonic() < deadline:
         watch()  # a signal, or this child's death, ends the wait at once
         try:
-            line = lines.get(timeout=POLL_S) or b"{}"
+            line = lines.get(timeout=POLL_S)
         except queue.Empty:
             continue
+        ended = line is None
     try:
         ready = line is not None and bool(json.loads(line).get("ready"))
     except ValueError:
         ready = False
     if not ready:
-        raise Abort("startup_failed", f"the {name} did not start within {READY_TIMEOUT_S:g} s"
-                                      f" (log: {child.log_path})")
+        if ended:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                child.process.wait(STOP_GRACE_S)
+        code = child.process.poll()
+        raise Abort("startup_failed", (
+            f"the {name} did not start within {READY_TIMEOUT_S:g} s" if code is None else
+            f"the {name} exited with {describe_exit(code)} before it was ready"
+            f"{last_words(code, child.log_path)}") + f" (log: {child.log_path})")
     return child

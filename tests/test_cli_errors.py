@@ -125,3 +125,25 @@ def test_a_run_whose_world_cannot_listen_says_why(tmp_path: Path) -> None:
     assert {name: code for name, code in processes.items() if name.startswith("robot")} \
         == {"robot-1": "130", "robot-2": "130", "robot-3": "130"}, processes
     assert "robot-" not in result.stderr
+
+
+def test_a_run_whose_viewer_cannot_serve_says_why(tmp_path: Path) -> None:
+    """`fleet run --live PORT` on a taken port: the viewer's own line is in the run's error
+    (it said "exited with 1", and the summary "did not start within 20 s" at once)."""
+    import socket
+
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        result = subprocess.run(fleet_cmd(
+            "run", "paper", "--out", str(tmp_path / "out"), "--no-figures", "--live",
+            str(port)), capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert result.returncode == 1, result.stderr
+    assert f"cannot serve on 127.0.0.1:{port}: the port is taken" in result.stderr
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["outcome"] == "startup_failed"
+    assert summary["error"].startswith("the viewer exited with 1 before it was ready: "), \
+        summary["error"]
+    assert "the port is taken" in summary["error"]
+    assert "Traceback" not in result.stderr

@@ -240,3 +240,14 @@ def test_what_a_failed_process_said_last_is_no_routine_record(tmp_path: Path) ->
     log.write_text("2026-12-24 05:50:42,001 world fleet.world INFO waiting for robots\n")
     assert last_log_line(log) is None
     assert last_log_line(tmp_path / "none.log") is None
+
+
+def test_the_last_words_are_quoted_for_an_exit_of_its_own_only(tmp_path: Path) -> None:
+    from fleet.runfolder.outdir import last_words
+
+    log = tmp_path / "viewer.log"
+    log.write_text("2026-12-24 05:58:05,046 view fleet.mcap.live ERROR the port is taken\n")
+    assert last_words(1, log) == ": 2026-12-24 05:58:05,046 view fleet.mcap.live ERROR " \
+                                 "the port is taken"
+    assert last_words(-9, log) == ""  # a SIGKILL: nothing it said is the cause
+    assert last_words(0, log) == last_words(None, log) == ""

@@ -80,6 +80,15 @@ def last_log_line(path: Path, limit: int = 4096) -> str | None:
     return lines[-1] if lines else None
 
 
+def last_words(code: int | None, log_path: Path) -> str:
+    """What the launcher adds to a child's exit status: for a process that exited with an
+    error of its own (a code above 0), ": " and the last thing it said, e.g. ": <date> view
+    fleet.mcap.live ERROR cannot serve on 127.0.0.1:8765: the port is taken"; else "". A
+    death by a signal is no choice of the process: what it logged last is no cause."""
+    said = last_log_line(log_path) if code is not None and code > 0 else None
+    return f": {said}" if said else ""
+
+
 def _routine(line: str) -> bool:
     fields = line.split(maxsplit=5)
     return len(fields) > 4 and fields[4] in ROUTINE_LEVELS

@@ -65,6 +65,14 @@ def test_paper_scenario_converges_inside_the_ellipse(paper_run) -> None:
     assert "figures" in result.stdout
 
 
+# How far the fleet's formation errors may be from the oracle's: measured 7.0e-13 at worst
+# over the paper's 6000 (tick, follower) values (2026-12-24). The oracle integrates (2) as
+# v/w (sin(theta + w dt) - sin(theta)), the world in the chord form, so the two part in the
+# last digits only; 1e-10 leaves room for another machine's libm, and none for a wrong
+# equation or a tick out of step (those show at 1e-4 and more).
+ORACLE_TOLERANCE = 1e-10
+
+
 def single_process_oracle(config_path: Path) -> dict[tuple[float, int], float]:
     """The paper's equations computed in one process, written out independently of the
     project's modules: (2) integrated exactly, (9)-(10), (24)-(25)."""
@@ -111,7 +119,7 @@ def test_distributed_lockstep_matches_a_single_process_computation(paper_run) ->
     expected = single_process_oracle(PAPER)
     assert recorded.keys() == expected.keys()
     worst = max(abs(recorded[k] - expected[k]) for k in expected)
-    assert worst < 1e-6, worst
+    assert worst < ORACLE_TOLERANCE, worst
     # Issue 14: every tick ran pipelined down the column (fleet.world.skew: robot n at tick
     # s - n in step s; N - 1 steps more than ticks, to fill and drain), and every step ended
     # in the callback that completed it (fleet.world.lockstep): the numbers above are the

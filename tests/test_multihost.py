@@ -30,7 +30,7 @@ from typing import IO
 
 import pytest
 from fleet_helpers import PAPER, ROOT, errors_by_tick, fleet_cmd, read_rows, run_fleet
-from test_fleet_run import single_process_oracle
+from test_fleet_run import ORACLE_TOLERANCE, single_process_oracle
 
 ROUTER_PORT = 7447
 IP_TIMEOUT_S = 10.0  # any one `ip` command
@@ -315,7 +315,7 @@ def test_three_hosts_through_one_router_match_the_single_host_run(
     # ... and with the paper's equations computed in one process.
     oracle = single_process_oracle(PAPER)
     assert recorded.keys() == oracle.keys()
-    assert max(abs(recorded[k] - oracle[k]) for k in oracle) < 1e-6
+    assert max(abs(recorded[k] - oracle[k]) for k in oracle) < ORACLE_TOLERANCE
     rows = read_rows(out / "errors.csv")
     final = {int(r["follower"]): float(r["E"]) for r in rows if float(r["t"]) >= 29.99 - 1e-9}
     assert all(e < 1e-3 for e in final.values()), final

@@ -148,3 +148,41 @@ def test_a_killed_world_makes_every_robot_command_a_stop_within_its_reading_age(
     summary = json.loads((out / "summary.json").read_text())
     assert summary["outcome"] == "completed" and summary["resumed_at_tick"] == 800
     assert len(read_rows(out / "states.csv")) == 3 * 3000
+
+
+def test_loss30_twice_with_one_seed_gives_identical_csvs(tmp_path: Path) -> None:
+    """Issue 14's check, as it names it: configs/faults/loss30.yaml, twice with one seed."""
+    outs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        result = run_fleet("run", str(FAULTS / "loss30.yaml"), "--out", str(out), "--quiet",
+                           "--no-figures", "--seed", "7", "--duration", "10")
+        assert result.returncode == 0, result.stderr
+        outs.append(out)
+    for name in ("states.csv", "errors.csv", "commands.csv"):
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+    links = json.loads((outs[0] / "summary.json").read_text())["links"]
+    assert all(links[link]["fault_lost_random"] > 0 for link in ("cmd/2", "lead/1->2"))
+
+
+def test_loss_on_one_lead_link_acts_only_on_what_its_follower_hears(tmp_path: Path) -> None:
+    """Robot 1 puts its command once; the world and robot 2 each hear it through the faults
+    of their own link (issue 14). Loss on lead/1->2 alone: robot 2 misses some of robot 1's
+    velocities, the world none of robot 1's commands, and nothing else loses a message."""
+    out = run_with_faults(tmp_path, "lead12", {"links": [{"match": "lead/1->2", "loss": 0.5}]},
+                          "--duration", "5", "--seed", "2")
+    links = json.loads((out / "summary.json").read_text())["links"]
+    lost = links["lead/1->2"]
+    assert lost["sent"] == 500 and 150 < lost["fault_lost_random"] < 350, lost
+    assert lost["received"] == lost["sent"] - lost["fault_lost_random"]
+    for name, counts in links.items():
+        if name != "lead/1->2":
+            assert counts["sent"] == counts["received"] and not counts.get("dropped"), (name,
+                                                                                      counts)
+    assert links["cmd/1"]["received"] == 500  # the world applied every command of robot 1
+    # And robot 2 acted on what it missed: its commands differ from a run without the loss.
+    clean = run_with_faults(tmp_path, "clean", {}, "--duration", "5", "--seed", "2")
+    assert by_robot_and_t(out / "commands.csv", "1") == by_robot_and_t(clean / "commands.csv",
+                                                                        "1")
+    assert by_robot_and_t(out / "commands.csv", "2") != by_robot_and_t(clean / "commands.csv",
+                                                                        "2")

@@ -52,3 +52,19 @@ def test_bench_quick_writes_positive_figures(tmp_path: Path) -> None:
     (rt,) = data["realtime"]
     assert _positive(rt["ticks"]) and _positive(rt["rss_per_robot_mib"])
     assert rt["late_pct"] >= 0 and _positive(rt["cpu_total_s"])
+
+    # Issue 14: the table of the goals, each figure beside its goal and a verdict.
+    table = result.stdout.split("goals (issue 14), this run:")[1]
+    for figure, goal in [
+            ("lockstep tick, fleet / floor of the two-put pattern", "<= 1.0x"),
+            ("lockstep tick, fleet / floor of its own pattern", "<= 1.2x"),
+            ("lockstep, 16-robot column, simulated / wall time", ">= 3x"),
+            ("paper scenario end to end, figures on", "<= 4 s"),
+            ("realtime, 50 robots at 50 Hz through the router", "< 0.1 % late"),
+            ("realtime, 100 robots at 20 Hz through the router", "< 1 % late, all alive"),
+            ("memory per robot process", "<= 40 MB"),
+            ("whole world tick, M = 10 000, / numpy floor", "<= 2x")]:
+        line = next((row for row in table.splitlines() if figure in row), None)
+        assert line is not None and goal in line, (figure, table)
+        assert any(verdict in line for verdict in ("not met", "met", "not measured")), line
+    assert "N=3 " in next(row for row in table.splitlines() if "two-put" in row)

@@ -246,8 +246,9 @@ def _run(config: ScenarioConfig, config_path: str, out_dir: Path, stop: StopFlag
         heard = {f"robot-{robot}" for robot in summary.get("robots_reporting", ())}
         deadline = time.monotonic() + ROBOT_EXIT_GRACE_S
         for child in fleet.running():
-            while (child.name in heard and child.process.poll() is None
-                   and time.monotonic() < deadline):
+            if child.name not in heard:
+                continue
+            while child.process.poll() is None and time.monotonic() < deadline:
                 stop.check()
                 wait_briefly(child.process)
     except Abort as exc:

@@ -23,6 +23,17 @@ def level_from(verbose: int = 0, quiet: int = 0, log_level: str | None = None) -
     return inherited if inherited in LEVELS else "info"
 
 
+ROUTINE_LEVELS = frozenset({"INFO", "DEBUG"})  # the records that tell of no trouble
+
+
+def is_routine(line: str) -> bool:
+    """Whether a line of a process's log is an INFO or DEBUG record of `configure`'s format
+    (its fifth field the level, after the date, time, process and logger); a program's own
+    words (an error printed to stderr, a traceback) are not."""
+    fields = line.split(maxsplit=5)
+    return len(fields) > 4 and fields[4] in ROUTINE_LEVELS
+
+
 def configure(level: str, process: str) -> None:
     """Root logging at `level`, each line `time process logger LEVEL message`; the level is
     exported so that every child process started from here logs at the same level."""

@@ -16,6 +16,7 @@ import signal
 from pathlib import Path
 from typing import Any
 
+from fleet.node.logs import is_routine
 from fleet.scenario.config import ConfigError
 
 RUN_MARKERS = ("run.json", "summary.json", "logs", "states.csv")
@@ -60,11 +61,6 @@ def describe_exit(code: int | None) -> str:
     return str(code)
 
 
-# The levels of a log record that tell of no trouble. A record is "<date> <time> <process>
-# <logger> <LEVEL> <message>" (`fleet.node.logs`); other lines are a program's own words.
-ROUTINE_LEVELS = frozenset({"INFO", "DEBUG"})
-
-
 def last_log_line(path: Path, limit: int = 4096) -> str | None:
     """The last line of a process's log (from its last `limit` bytes) that is no routine
     record: what a process that failed said last, e.g. its one-line error or a warning.
@@ -76,7 +72,7 @@ def last_log_line(path: Path, limit: int = 4096) -> str | None:
     except OSError:
         return None
     lines = [line.strip() for line in tail.splitlines() if line.strip()
-             and not _routine(line)]
+             and not is_routine(line)]
     return lines[-1] if lines else None
 
 
@@ -87,11 +83,6 @@ def last_words(code: int | None, log_path: Path) -> str:
     death by a signal is no choice of the process: what it logged last is no cause."""
     said = last_log_line(log_path) if code is not None and code > 0 else None
     return f": {said}" if said else ""
-
-
-def _routine(line: str) -> bool:
-    fields = line.split(maxsplit=5)
-    return len(fields) > 4 and fields[4] in ROUTINE_LEVELS
 
 
 def read_summary(out_dir: Path) -> dict[str, Any] | None:
